@@ -1,0 +1,1 @@
+"""Flight software: divert guidance and the vehicle controller (casadi, numpy)."""

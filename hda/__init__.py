@@ -1,0 +1,1 @@
+"""Flight software: hazard detection and site selection (numpy, OpenCV, onnxruntime)."""
