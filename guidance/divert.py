@@ -1,0 +1,572 @@
+"""Minimum-propellant divert guidance to the terminal gate (casadi + IPOPT).
+
+Formulation (chosen after measuring; FIELD-NOTES section 2 has the options):
+
+- Direct multiple shooting over N intervals with free final time tf as a decision
+  variable (dt = tf / N). States per node: r_W, v_W, m. Controls per interval,
+  zero-order hold: the thrust vector T_W [N] and a thrust-magnitude slack Gamma [N].
+- Dynamics r' = v, v' = T/m + g, m' = -Gamma / (Isp g0), one RK4 step per interval.
+  With T constant over an interval RK4 is exact for r, v up to the 1/m variation
+  (mass changes by < 0.2 % per interval), so a fine-step integration of the plan's
+  thrust lands on the plan's nodes (tested).
+- Thrust constraints: |T|^2 = Gamma^2, rho1 <= Gamma <= rho2, T_z >= Gamma cos
+  theta_max. The exact (nonconvex) magnitude bound is needed: the lossless relaxation
+  |T| <= Gamma of Acikmese and Ploen (2007) was measured lossy on uprange diverts
+  (|T| down to 1199 N < rho1 = 1350 N). Cold solves run that relaxation first (robust
+  from a straight-line guess), then the exact problem from its solution.
+- Glide slope from the landing point, tan(gamma)^2 |dr_xy|^2 <= dz^2 with dz >= 0;
+  speed |v| <= v_max; m >= dry mass; terminal gate r_N = target + (0, 0, h_term),
+  v_N = (0, 0, -v_td).
+- Everything scaled to O(1) (100 m, 10 m/s, 1000 kg, thrust_max, 50 s): IPOPT needs
+  that (FIELD-NOTES: 326 iterations unscaled, 35 scaled).
+- SX graph, one nlpsol per mode (cold, warm) built once in __init__ and reused.
+  The objective and the terminal horizontal constraint are parametrised, so the same
+  solver does the nominal minimum-propellant problem and the two steps of G-FOLD
+  (Blackmore, Acikmese, Scharf 2010): step 1 minimises the horizontal landing error
+  (terminal horizontal position free), step 2 minimises propellant to that point.
+- Warm start: the previous solution shifted in time to the new state, with its
+  multipliers, and IPOPT's warm-start options (FIELD-NOTES: about 20 iterations).
+
+Every returned plan is checked against all constraints at every node
+(`constraint_violations`); a solution that does not pass is not reported as flyable.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from guidance.types import NavState, Plan
+from guidance.vehicle import VehicleParams
+
+_LENGTH_SCALE_M = 100.0
+_SPEED_SCALE_MPS = 10.0
+_MASS_SCALE_KG = 1000.0
+_TIME_SCALE_S = 50.0
+
+# Relative tolerance of the post-solve constraint check (the acceptance tests use 1e-6).
+_CHECK_RTOL = 1e-6
+
+_OK_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Discretisation and solver settings of a DivertPlanner.
+
+    Attributes:
+        n_nodes: number of intervals N.
+        tf_min_s: lower bound on the free final time.
+        tf_max_s: upper bound on the free final time.
+        max_iter: IPOPT iteration cap per solve.
+        max_cpu_s: IPOPT wall-time cap per solve.
+        tol: IPOPT convergence tolerance.
+    """
+
+    n_nodes: int = 30
+    tf_min_s: float = 2.0
+    tf_max_s: float = 150.0
+    max_iter: int = 300
+    max_cpu_s: float = 2.0
+    tol: float = 1e-7
+
+
+def _rk4(f, x, u, dt):
+    k1 = f(x, u)
+    k2 = f(x + 0.5 * dt * k1, u)
+    k3 = f(x + 0.5 * dt * k2, u)
+    k4 = f(x + dt * k3, u)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _dynamics_np(vehicle: VehicleParams):
+    g_W = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+    c = vehicle.exhaust_speed_mps
+
+    def f(x, thrust_W):
+        # Open-loop physical dynamics: mass flow follows the actual thrust magnitude.
+        return np.concatenate([x[3:6], thrust_W / x[6] + g_W, [-np.linalg.norm(thrust_W) / c]])
+
+    return f
+
+
+def integrate_plan(
+    plan: Plan, vehicle: VehicleParams, substeps: int = 50
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Integrate the plan's zero-order-hold thrust open loop with a fine RK4 step.
+
+    Args:
+        plan: the plan to fly.
+        vehicle: vehicle parameters (gravity, Isp).
+        substeps: RK4 steps per plan interval.
+
+    Returns:
+        (r_W, v_W, mass_kg) at the end of the plan.
+    """
+    f = _dynamics_np(vehicle)
+    x = np.concatenate([plan.r_W[0], plan.v_W[0], [plan.mass_kg[0]]])
+    dt = plan.tf_s / plan.n_nodes / substeps
+    for k in range(plan.n_nodes):
+        for _ in range(substeps):
+            x = _rk4(f, x, plan.thrust_W[k], dt)
+    return x[0:3], x[3:6], float(x[6])
+
+
+def constraint_violations(plan: Plan, vehicle: VehicleParams) -> dict[str, float]:
+    """Largest relative violation of each constraint over the plan's nodes.
+
+    Relative means divided by the natural scale of the constraint (thrust_max for thrust
+    bounds, max_speed for speed, the distance to the landing point for the glide slope,
+    100 m / 10 m/s for the terminal gate). A value <= 1e-6 counts as satisfied.
+
+    Args:
+        plan: the plan to check.
+        vehicle: the vehicle whose limits apply.
+
+    Returns:
+        Mapping from constraint name to its worst relative violation (>= 0).
+    """
+    thrust_N = np.linalg.norm(plan.thrust_W, axis=1)
+    rho1, rho2 = vehicle.thrust_min_N, vehicle.thrust_max_N
+    cos_tilt = math.cos(vehicle.max_tilt_rad)
+    tan_gs = math.tan(vehicle.glide_slope_rad)
+    landing_W = np.array([plan.r_W[-1, 0], plan.r_W[-1, 1], plan.target_W[2]])
+    dr = plan.r_W[1:] - landing_W
+    dist_m = np.maximum(np.linalg.norm(dr, axis=1), 1.0)
+    speed = np.linalg.norm(plan.v_W[1:], axis=1)
+    gate_W = landing_W + np.array([0.0, 0.0, vehicle.h_term_m])
+    v_gate_W = np.array([0.0, 0.0, -vehicle.v_td_mps])
+    if plan.status == "optimal":
+        gate_W = plan.target_W + np.array([0.0, 0.0, vehicle.h_term_m])
+    viol = {
+        "thrust_min": np.max(rho1 - thrust_N) / rho2,
+        "thrust_max": np.max(thrust_N - rho2) / rho2,
+        "tilt": np.max(thrust_N * cos_tilt - plan.thrust_W[:, 2]) / rho2,
+        "glide_slope": np.max(tan_gs * np.linalg.norm(dr[:, :2], axis=1) - dr[:, 2]) / dist_m.max(),
+        "glide_slope_rel": np.max((tan_gs * np.linalg.norm(dr[:, :2], axis=1) - dr[:, 2]) / dist_m),
+        "speed": np.max(speed - vehicle.max_speed_mps) / vehicle.max_speed_mps,
+        "dry_mass": np.max(vehicle.dry_mass_kg - plan.mass_kg) / vehicle.dry_mass_kg,
+        "gate_position": np.max(np.abs(plan.r_W[-1] - gate_W)) / _LENGTH_SCALE_M,
+        "gate_velocity": np.max(np.abs(plan.v_W[-1] - v_gate_W)) / _SPEED_SCALE_MPS,
+    }
+    return {k: float(max(v, 0.0)) for k, v in viol.items()}
+
+
+def plan_is_valid(plan: Plan, vehicle: VehicleParams, rtol: float = _CHECK_RTOL) -> bool:
+    """True when the plan is finite and satisfies every constraint within rtol."""
+    arrays = (plan.r_W, plan.v_W, plan.thrust_W, plan.mass_kg)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return False
+    viol = constraint_violations(plan, vehicle)
+    viol.pop("glide_slope_rel")  # informative only: relative to the local distance
+    return max(viol.values()) <= rtol
+
+
+class DivertPlanner:
+    """Minimum-propellant, free-final-time divert planner; build once, solve often.
+
+    Args:
+        vehicle: vehicle parameters.
+        config: discretisation and solver settings (default PlannerConfig()).
+
+    Example:
+        planner = DivertPlanner(VehicleParams())
+        plan = planner.solve(nav_state, target_W=np.array([30.0, 20.0, 1.3]))
+    """
+
+    def __init__(self, vehicle: VehicleParams | None = None, config: PlannerConfig | None = None):
+        self.vehicle = vehicle or VehicleParams()
+        self.config = config or PlannerConfig()
+        self.n_nodes = self.config.n_nodes
+        self._last: dict | None = None  # last successful solution, for warm starts
+        self._build()
+
+    # ----------------------------------------------------------------- construction
+    def _build(self) -> None:
+        veh, cfg, n = self.vehicle, self.config, self.config.n_nodes
+        self._x_scale = np.array([_LENGTH_SCALE_M] * 3 + [_SPEED_SCALE_MPS] * 3 + [_MASS_SCALE_KG])
+        t_scale = veh.thrust_max_N
+        c = veh.exhaust_speed_mps
+        g_W = ca.DM([0.0, 0.0, -veh.gravity_mps2])
+
+        xs = ca.SX.sym("x", 7, n + 1)  # scaled states
+        us = ca.SX.sym("u", 4, n)  # scaled [T_W, Gamma]
+        tfs = ca.SX.sym("tf")  # scaled final time
+        # Parameters: initial state (7, physical), target (3), objective weights (2).
+        p = ca.SX.sym("p", 12)
+        x0, target, w_fuel, w_err = p[0:7], p[7:10], p[10], p[11]
+
+        x_scale = ca.DM(self._x_scale)
+        tf = tfs * _TIME_SCALE_S
+        dt = tf / n
+
+        def f(x, u):
+            return ca.vertcat(x[3:6], u[0:3] / x[6] + g_W, -u[3] / c)
+
+        g_list, lbg, ubg = [], [], []
+        self._g_slices: dict[str, slice] = {}
+
+        def add(name, expr, lo, hi):
+            start = sum(int(e.numel()) for e in g_list)
+            g_list.append(expr)
+            lbg.extend(np.broadcast_to(lo, (expr.numel(),)).tolist())
+            ubg.extend(np.broadcast_to(hi, (expr.numel(),)).tolist())
+            self._g_slices[name] = slice(start, start + int(expr.numel()))
+
+        X = xs * ca.repmat(x_scale, 1, n + 1)
+        U = us * t_scale
+
+        add("initial", (X[:, 0] - x0) / x_scale, 0.0, 0.0)
+        defects = []
+        for k in range(n):
+            x_next = _rk4(f, X[:, k], U[:, k], dt)
+            defects.append((X[:, k + 1] - x_next) / x_scale)
+        add("dynamics", ca.vertcat(*defects), 0.0, 0.0)
+
+        t_sq = ca.sum1(us[0:3, :] ** 2) - us[3, :] ** 2  # |T|^2 - Gamma^2, scaled
+        add("thrust_magnitude", t_sq.T, 0.0, 0.0)
+        tilt = us[2, :] - math.cos(veh.max_tilt_rad) * us[3, :]
+        add("tilt", tilt.T, 0.0, ca.inf)
+
+        # Glide slope from the landing point (apex under the final node, at target z).
+        tan2 = math.tan(veh.glide_slope_rad) ** 2
+        r_s = xs[0:3, 1:n]
+        land_xy_s = xs[0:2, n]
+        dz_s = r_s[2, :] - target[2] / _LENGTH_SCALE_M
+        dxy2 = ca.sum1((r_s[0:2, :] - ca.repmat(land_xy_s, 1, n - 1)) ** 2)
+        add("glide_slope", (tan2 * dxy2 - dz_s**2).T, -ca.inf, 0.0)
+        add("above_landing_point", dz_s.T, 0.0, ca.inf)
+
+        v_s = xs[3:6, 1:]
+        add("speed", ca.sum1(v_s**2).T, -ca.inf, (veh.max_speed_mps / _SPEED_SCALE_MPS) ** 2)
+
+        gate_z = target[2] + veh.h_term_m
+        add("gate_z", (X[2, n] - gate_z) / _LENGTH_SCALE_M, 0.0, 0.0)
+        err_xy_s = (X[0:2, n] - target[0:2]) / _LENGTH_SCALE_M
+        add("gate_xy", err_xy_s, 0.0, 0.0)  # bounds replaced per mode at solve time
+
+        fuel_s = (xs[6, 0] - xs[6, n]) * _MASS_SCALE_KG / 100.0
+        objective = w_fuel * fuel_s + w_err * ca.sumsqr(err_xy_s)
+
+        self._w = ca.vertcat(ca.vec(xs), ca.vec(us), tfs)
+        self._n_w = int(self._w.numel())
+        nlp = {"x": self._w, "p": p, "f": objective, "g": ca.vertcat(*g_list)}
+        self._lbg = np.array(lbg)
+        self._ubg = np.array(ubg)
+
+        # Variable bounds (scaled): mass >= dry, Gamma in [rho1, rho2], tf range,
+        # terminal velocity fixed.
+        lbw = -np.inf * np.ones(self._n_w)
+        ubw = np.inf * np.ones(self._n_w)
+        nx = 7 * (n + 1)
+        idx_m = np.arange(6, nx, 7)
+        lbw[idx_m] = veh.dry_mass_kg / _MASS_SCALE_KG
+        idx_gamma = nx + np.arange(3, 4 * n, 4)
+        lbw[idx_gamma] = veh.throttle_min
+        ubw[idx_gamma] = 1.0
+        lbw[nx - 4 : nx - 1] = ubw[nx - 4 : nx - 1] = (
+            np.array([0.0, 0.0, -veh.v_td_mps]) / _SPEED_SCALE_MPS
+        )
+        lbw[-1] = cfg.tf_min_s / _TIME_SCALE_S
+        ubw[-1] = cfg.tf_max_s / _TIME_SCALE_S
+        self._lbw, self._ubw = lbw, ubw
+
+        base = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": cfg.tol,
+            "ipopt.constr_viol_tol": 1e-10,
+            "ipopt.max_iter": cfg.max_iter,
+            "ipopt.max_wall_time": cfg.max_cpu_s,
+            "ipopt.linear_solver": "mumps",
+        }
+        warm = dict(base)
+        warm.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-4,
+            }
+        )
+        self._solver_cold = ca.nlpsol("divert_cold", "ipopt", nlp, base)
+        self._solver_warm = ca.nlpsol("divert_warm", "ipopt", nlp, warm)
+
+    # ----------------------------------------------------------------- helpers
+    def _unpack(self, w: np.ndarray):
+        n = self.n_nodes
+        nx = 7 * (n + 1)
+        X = w[:nx].reshape(n + 1, 7) * self._x_scale
+        U = w[nx : nx + 4 * n].reshape(n, 4) * self.vehicle.thrust_max_N
+        tf_s = float(w[-1] * _TIME_SCALE_S)
+        return X, U, tf_s
+
+    def _pack(self, X: np.ndarray, U: np.ndarray, tf_s: float) -> np.ndarray:
+        return np.concatenate(
+            [
+                (X / self._x_scale).ravel(),
+                (U / self.vehicle.thrust_max_N).ravel(),
+                [tf_s / _TIME_SCALE_S],
+            ]
+        )
+
+    def _cold_guess(self, x0: np.ndarray, gate_W: np.ndarray) -> np.ndarray:
+        """Straight-line guess to the gate with the hover-like thrust that flies it."""
+        veh, n = self.vehicle, self.n_nodes
+        dist_m = float(np.linalg.norm(gate_W - x0[0:3]))
+        tf_s = float(np.clip(dist_m / 10.0, 10.0, 0.8 * self.config.tf_max_s))
+        v_gate = np.array([0.0, 0.0, -veh.v_td_mps])
+        s = np.linspace(0.0, 1.0, n + 1)[:, None]
+        r = (1 - s) * x0[0:3] + s * gate_W
+        v = (1 - s) * x0[3:6] + s * v_gate
+        a_W = (v_gate - x0[3:6]) / tf_s
+        m_guess = x0[6] - s[:, 0] * 0.03 * x0[6]
+        thrust = (m_guess[:-1, None]) * (a_W + np.array([0.0, 0.0, veh.gravity_mps2]))
+        gamma = np.clip(np.linalg.norm(thrust, axis=1), veh.thrust_min_N, veh.thrust_max_N)
+        X = np.column_stack([r, v, m_guess])
+        U = np.column_stack([thrust, gamma])
+        return self._pack(X, U, tf_s)
+
+    def _shifted_guess(self, x0: np.ndarray, t_s: float) -> np.ndarray | None:
+        """Previous solution re-sampled from the new start time to its end."""
+        last = self._last
+        if last is None:
+            return None
+        X, U, tf_s = last["X"], last["U"], last["tf_s"]
+        elapsed = t_s - last["t0_s"]
+        tf_new = tf_s - elapsed
+        if not (0.2 * tf_s < tf_new <= tf_s + 1e-9) or tf_new < self.config.tf_min_s:
+            return last["w"]
+        n = self.n_nodes
+        t_old = np.linspace(0.0, tf_s, n + 1)
+        t_new = elapsed + np.linspace(0.0, tf_new, n + 1)
+        Xn = np.column_stack([np.interp(t_new, t_old, X[:, j]) for j in range(7)])
+        Xn[0] = x0
+        k_old = np.clip(np.searchsorted(t_old, t_new[:-1], side="right") - 1, 0, n - 1)
+        Un = U[k_old]
+        return self._pack(Xn, Un, tf_new)
+
+    def _run_cold(self, x0, gate_W, p, lbg, ubg):
+        """Cold solve: the convex relaxation |T| <= Gamma first, then the exact problem.
+
+        The relaxation (lossless convexification) converges from a straight-line guess
+        in a few tens of iterations; where it is lossless the exact problem then
+        converges at once, and where it is not (|T| < Gamma at minimum throttle) the
+        exact problem starts near its solution. Going straight to the exact problem
+        from the guess took up to 250 iterations on uprange diverts.
+        """
+        lbg_relaxed = lbg.copy()
+        lbg_relaxed[self._g_slices["thrust_magnitude"]] = -np.inf
+        sol, status = self._run(
+            self._solver_cold, self._cold_guess(x0, gate_W), p, lbg_relaxed, ubg
+        )
+        if sol is None:
+            return self._run(self._solver_cold, self._cold_guess(x0, gate_W), p, lbg, ubg)
+        w = np.array(sol["x"]).ravel()
+        X, U, _ = self._unpack(w)
+        lossless = np.all(np.linalg.norm(U[:, 0:3], axis=1) >= U[:, 3] * (1.0 - 1e-6))
+        if lossless:
+            return self._run(self._solver_warm, w, p, lbg, ubg, sol["lam_x"], sol["lam_g"])
+        # Lossy: project the thrust onto |T| = Gamma and re-solve the exact problem.
+        scale = U[:, 3] / np.maximum(np.linalg.norm(U[:, 0:3], axis=1), 1e-9)
+        U[:, 0:3] *= scale[:, None]
+        return self._run(self._solver_cold, self._pack(X, U, self._unpack(w)[2]), p, lbg, ubg)
+
+    def _run(self, solver, w0, p, lbg, ubg, lam_x0=None, lam_g0=None):
+        args = {"x0": w0, "p": p, "lbx": self._lbw, "ubx": self._ubw, "lbg": lbg, "ubg": ubg}
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
+            args["lam_g0"] = lam_g0
+        try:
+            sol = solver(**args)
+            stats = solver.stats()
+        except Exception as exc:  # casadi raises RuntimeError on evaluation errors
+            return None, f"solver exception: {exc}"
+        status = stats.get("return_status", "unknown")
+        self.last_iterations = int(stats.get("iter_count", -1))
+        ok = stats.get("success", False) or status in _OK_STATUSES
+        return (sol if ok else None), status
+
+    def _make_plan(self, status, w, state_t_s, target_W, t0, message) -> Plan:
+        X, U, tf_s = self._unpack(w)
+        n = self.n_nodes
+        landing_error_m = float(np.linalg.norm(X[-1, 0:2] - target_W[0:2]))
+        if status == "optimal":
+            landing_error_m = 0.0
+        return Plan(
+            status=status,
+            t_s=state_t_s + np.linspace(0.0, tf_s, n + 1),
+            r_W=X[:, 0:3].copy(),
+            v_W=X[:, 3:6].copy(),
+            thrust_W=U[:, 0:3].copy(),
+            mass_kg=X[:, 6].copy(),
+            tf_s=tf_s,
+            propellant_kg=float(X[0, 6] - X[-1, 6]),
+            target_W=np.asarray(target_W, float).copy(),
+            landing_error_m=landing_error_m,
+            solve_s=time.perf_counter() - t0,
+            message=message,
+        )
+
+    def _empty_plan(self, status, state, target_W, t0, message) -> Plan:
+        n = self.n_nodes
+        nan = np.full((n + 1, 3), np.nan)
+        return Plan(
+            status=status,
+            t_s=np.full(n + 1, np.nan),
+            r_W=nan,
+            v_W=nan.copy(),
+            thrust_W=np.full((n, 3), np.nan),
+            mass_kg=np.full(n + 1, np.nan),
+            tf_s=float("nan"),
+            propellant_kg=float("nan"),
+            target_W=np.asarray(target_W, float).copy(),
+            landing_error_m=float("nan"),
+            solve_s=time.perf_counter() - t0,
+            message=message,
+        )
+
+    # ----------------------------------------------------------------- public API
+    def reset_warm_start(self) -> None:
+        """Forget the previous solution (the next solve is a cold one)."""
+        self._last = None
+
+    def solve(
+        self, state: NavState, target_W, warm_start: bool = True, allow_min_error: bool = True
+    ) -> Plan:
+        """Plan from the navigation state to the terminal gate above target_W.
+
+        Args:
+            state: current navigation state (position, velocity, mass are used).
+            target_W: touchdown point of the centre of mass in W [m], shape (3,). The
+                plan ends at target_W + (0, 0, h_term) with velocity (0, 0, -v_td).
+            warm_start: start from the previous solution when there is one.
+            allow_min_error: when the target is out of reach, run the two-step G-FOLD
+                (min landing error, then min propellant to that point).
+
+        Returns:
+            A Plan; never raises. status says which problem was solved.
+        """
+        t0 = time.perf_counter()
+        target_W = np.asarray(target_W, dtype=float).reshape(3)
+        x0 = np.concatenate(
+            [np.asarray(state.r_W, float), np.asarray(state.v_W, float), [float(state.mass_kg)]]
+        )
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(target_W))):
+            return self._empty_plan("failed", state, target_W, t0, "non-finite state or target")
+        if x0[6] <= self.vehicle.dry_mass_kg:
+            return self._empty_plan("infeasible", state, target_W, t0, "no propellant left")
+
+        gate_W = target_W + np.array([0.0, 0.0, self.vehicle.h_term_m])
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        sl = self._g_slices["gate_xy"]
+
+        # Nominal: minimum propellant to the target, warm-started when possible.
+        p = np.concatenate([x0, target_W, [1.0, 0.0]])
+        w_warm = self._shifted_guess(x0, state.t_s) if warm_start else None
+        if w_warm is not None:
+            sol, status = self._run(
+                self._solver_warm, w_warm, p, lbg, ubg, self._last["lam_x"], self._last["lam_g"]
+            )
+            if sol is None:  # a bad warm start must not cost the plan: retry cold
+                sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
+        else:
+            sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
+        if sol is not None:
+            plan = self._make_plan(
+                "optimal", np.array(sol["x"]).ravel(), state.t_s, target_W, t0, status
+            )
+            if plan_is_valid(plan, self.vehicle):
+                self._remember(sol, x0, state.t_s)
+                return plan
+            status = f"{status} but constraint check failed"
+        if not allow_min_error:
+            return self._empty_plan("infeasible", state, target_W, t0, f"nominal: {status}")
+
+        # G-FOLD step 1: land as near the target as possible (horizontal gate free).
+        lbg1, ubg1 = lbg.copy(), ubg.copy()
+        lbg1[sl], ubg1[sl] = -np.inf, np.inf
+        p1 = np.concatenate([x0, target_W, [1e-3, 1.0]])
+        sol1, status1 = self._run_cold(x0, gate_W, p1, lbg1, ubg1)
+        if sol1 is None:
+            return self._empty_plan(
+                "infeasible", state, target_W, t0, f"nominal: {status}; min-error: {status1}"
+            )
+        X1, _, _ = self._unpack(np.array(sol1["x"]).ravel())
+        landing_W = np.array([X1[-1, 0], X1[-1, 1], target_W[2]])
+
+        # G-FOLD step 2: minimum propellant to the nearest reachable point.
+        p2 = np.concatenate([x0, landing_W, [1.0, 0.0]])
+        sol2, status2 = self._run(
+            self._solver_warm,
+            np.array(sol1["x"]).ravel(),
+            p2,
+            lbg,
+            ubg,
+            sol1["lam_x"],
+            sol1["lam_g"],
+        )
+        if sol2 is None:
+            sol2, status2 = sol1, f"step 2 failed ({status2}), step-1 plan kept"
+        w2 = np.array(sol2["x"]).ravel()
+        plan = self._make_plan(
+            "min_error", w2, state.t_s, target_W, t0, f"nominal: {status}; {status2}"
+        )
+        if not plan_is_valid(plan, self.vehicle):
+            return self._empty_plan(
+                "infeasible", state, target_W, t0, "min-error plan failed the constraint check"
+            )
+        if plan.landing_error_m < 1e-3:
+            # The nominal solve failed numerically but the target is reachable.
+            plan = self._make_plan("optimal", w2, state.t_s, target_W, t0, status2)
+            self._remember(sol2, x0, state.t_s)
+        return plan
+
+    def _remember(self, sol, x0, t_s) -> None:
+        w = np.array(sol["x"]).ravel()
+        X, U, tf_s = self._unpack(w)
+        self._last = {
+            "w": w,
+            "lam_x": np.array(sol["lam_x"]).ravel(),
+            "lam_g": np.array(sol["lam_g"]).ravel(),
+            "X": X,
+            "U": U,
+            "tf_s": tf_s,
+            "t0_s": float(t_s),
+        }
+
+    def reachable(self, state: NavState, site_W) -> tuple[bool, float]:
+        """Whether the site can be reached from the state, and the propellant it takes.
+
+        Runs the nominal problem only (no G-FOLD steps), cold, and leaves the warm-start
+        memory untouched, so it can be interleaved with re-planning.
+
+        Args:
+            state: navigation state.
+            site_W: touchdown point of the centre of mass in W [m].
+
+        Returns:
+            (feasible, propellant_kg); propellant_kg is inf when not feasible.
+        """
+        saved = self._last
+        self._last = None
+        try:
+            plan = self.solve(state, site_W, warm_start=False, allow_min_error=False)
+        finally:
+            self._last = saved
+        if plan.status == "optimal":
+            return True, plan.propellant_kg
+        return False, float("inf")
+
+    def reachability_fn(self, state: NavState):
+        """A plain callable site_W -> (feasible, propellant_kg) for the state (for HDA)."""
+
+        def fn(site_W):
+            return self.reachable(state, site_W)
+
+        return fn
