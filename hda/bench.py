@@ -1,0 +1,71 @@
+"""Per-stage timing of the HDA pipeline, in the form of the paper's Table 1."""
+
+import numpy as np
+
+from hda.config import HdaConfig
+from hda.pipeline import STAGES, HdaPipeline
+
+
+def bench_hda(
+    n_runs=100, frames=None, config: HdaConfig | None = None, seed=0, width_px=1024, warmup=2
+) -> dict:
+    """Average wall-clock time of each HDA stage over n_runs.
+
+    Args:
+        n_runs: timed runs.
+        frames: the window of frames to run on (default: three synthetic approach frames,
+            width_px wide, from hda.synthetic).
+        config: pipeline configuration (default HdaConfig()).
+        seed: seed of the synthetic frames.
+        width_px: width of the synthetic frames.
+        warmup: untimed runs first.
+
+    Returns:
+        dict with 'stages' {stage: {'mean_s', 'std_s', 'max_s'}}, 'n_runs', 'n_frames',
+        'image_px' (w, h), 'n_sites' (of the last run), 'config' (detector, site_finder).
+    """
+    if frames is None:
+        from hda.synthetic import approach_frames, make_terrain
+
+        frames, _ = approach_frames(make_terrain(seed, n_rocks=150), seed, width_px=width_px)
+    pipe = HdaPipeline(config)
+    for _ in range(warmup):
+        pipe.run(frames)
+    t = {s: [] for s in STAGES}
+    res = None
+    for _ in range(n_runs):
+        res = pipe.run(frames)
+        for s in STAGES:
+            t[s].append(res.timings_s.get(s, 0.0))
+    h, w = frames[0].image.shape[:2]
+    return {
+        "stages": {
+            s: {"mean_s": float(np.mean(v)), "std_s": float(np.std(v)), "max_s": float(np.max(v))}
+            for s, v in t.items()
+        },
+        "n_runs": n_runs,
+        "n_frames": len(frames),
+        "image_px": (w, h),
+        "n_sites": len(res.sites) if res else 0,
+        "reason": res.reason if res else None,
+        "config": {"detector": pipe.config.detector, "site_finder": pipe.config.site_finder},
+    }
+
+
+def format_table(d: dict) -> str:
+    """A text table like the paper's Table 1 (average time over n runs, per stage)."""
+    w, h = d["image_px"]
+    lines = [
+        f"Approximate average time of HDA stages over {d['n_runs']} runs "
+        f"({d['n_frames']} frames, {w}x{h} px, detector={d['config']['detector']}, "
+        f"site_finder={d['config']['site_finder']})",
+        f"{'stage':<14}{'average (ms)':>14}{'std (ms)':>10}{'max (ms)':>10}",
+        "-" * 48,
+    ]
+    for s, v in d["stages"].items():
+        if s == "total":
+            lines.append("-" * 48)
+        lines.append(
+            f"{s:<14}{1e3 * v['mean_s']:>14.1f}{1e3 * v['std_s']:>10.1f}{1e3 * v['max_s']:>10.1f}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,85 @@
+"""Configuration of the HDA pipeline (frozen: a mistyped override fails loudly)."""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class HdaConfig:
+    """HDA settings. Defaults follow the paper where it gives a number.
+
+    Attributes:
+        detector: 'labels' (truth labels, perfect perception), 'classical' or 'network'.
+        site_finder: 'quadtree' (the paper) or 'distance' (distance transform).
+        vfde_m: vehicle footprint plus GNC dispersion: the minimum safe diameter [m].
+        safety_margin_m: extra clearance added around hazards by dilating the mask [m].
+        max_slope_deg: slope tolerance [deg].
+        max_roughness_m: hazard height (max plane residual) tolerance [m].
+        plane_fit: 'tls' (total least squares) or 'paper' (G p = 1 in shifted coordinates).
+        paper_shift_m: height of the coordinate origin above the points' centroid for the
+            paper's plane fit (so the plane never passes through the origin) [m].
+        n_orb_features: ORB keypoints kept per frame (spread over a grid).
+        orb_grid: (cols, rows) of the grid the keypoints are spread over.
+        orb_fast_threshold: FAST threshold of ORB (low: more corners on smooth regolith).
+        ratio_test: Lowe ratio for the two nearest Hamming neighbours.
+        max_hamming: matches with a larger descriptor distance are dropped.
+        subpixel: refine matched positions with pyramidal Lucas-Kanade (ORB keypoints are
+            integer pixels at pyramid level 0 and coarser above; depth from a short,
+            forward-looking baseline needs sub-pixel accuracy).
+        epipolar_px: max distance of a match from its epipolar line (known poses) [px].
+        reproj_px: max reprojection error of a triangulated point in any view [px].
+        min_parallax_deg: points whose rays meet at a smaller angle are dropped.
+        outlier_mad_k: plane fits drop points further than this many robust sigmas
+            (1.4826 MAD of the residuals, at least max_roughness_m) and refit once; 0 off.
+        max_sites: most sites returned.
+        max_candidates: most candidates passed to the 3D checks (largest first).
+        min_points_per_site: fewest 3D points for a plane fit.
+        quadtree_min_cell_px: quadtree cells are not split below this side [px].
+        ref_frame: index of the reference frame in the window (-1: the last, the
+            closest to the surface, so the finest ground resolution).
+        fuel_weight_per_kg: weight of the propellant term in J when a reachability
+            callable is given [1/kg].
+        shadow_percentile: classical detector: shadows are darker than this percentile...
+        shadow_fraction: ...times this fraction of the median intensity.
+        edge_percentile: classical detector: local contrast above this percentile marks
+            rocks and crater rims.
+        network_model: path of the ONNX model (None: the packaged hda/models/hazard.onnx).
+    """
+
+    detector: str = "labels"
+    site_finder: str = "quadtree"
+    vfde_m: float = 10.0
+    safety_margin_m: float = 0.5
+    max_slope_deg: float = 10.0
+    max_roughness_m: float = 0.3
+    plane_fit: str = "tls"
+    paper_shift_m: float = 1000.0
+    n_orb_features: int = 4000
+    orb_grid: tuple[int, int] = (8, 6)
+    orb_fast_threshold: int = 7
+    ratio_test: float = 0.8
+    max_hamming: int = 64
+    subpixel: bool = True
+    epipolar_px: float = 1.5
+    reproj_px: float = 1.0
+    min_parallax_deg: float = 0.05
+    outlier_mad_k: float = 4.0
+    max_sites: int = 10
+    max_candidates: int = 60
+    min_points_per_site: int = 8
+    quadtree_min_cell_px: int = 8
+    ref_frame: int = -1
+    fuel_weight_per_kg: float = 0.0
+    shadow_percentile: float = 2.0
+    shadow_fraction: float = 0.35
+    edge_percentile: float = 97.0
+    network_model: str | None = None
+
+    def __post_init__(self):
+        if self.detector not in ("labels", "classical", "network"):
+            raise ValueError(f"detector must be labels|classical|network, got {self.detector!r}")
+        if self.site_finder not in ("quadtree", "distance"):
+            raise ValueError(f"site_finder must be quadtree|distance, got {self.site_finder!r}")
+        if self.plane_fit not in ("tls", "paper"):
+            raise ValueError(f"plane_fit must be tls|paper, got {self.plane_fit!r}")
+        if self.vfde_m <= 0 or self.safety_margin_m < 0:
+            raise ValueError("vfde_m must be > 0 and safety_margin_m >= 0")

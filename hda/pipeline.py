@@ -1,0 +1,251 @@
+"""The HDA pipeline: detect, mask, find candidates, reconstruct, fit planes, rank."""
+
+import time
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from hda import footprint as fp
+from hda.config import HdaConfig
+from hda.detectors import make_detector
+from hda.labels import hazard_mask
+from hda.planes import fit_plane
+from hda.ranking import Reachable, cost_terms, rank_sites
+from hda.sfm import Sfm
+from hda.sites import make_finder
+from hda.types import Diagnostics, Frame, HdaResult, Site
+
+STAGES = ("detection", "mask", "site_finding", "sfm", "plane_fits", "ranking", "total")
+
+
+def check_frame(f) -> str | None:
+    """Why a frame is unusable, or None if it is fine."""
+    if not isinstance(f, Frame):
+        return f"not a Frame: {type(f).__name__}"
+    img = np.asarray(f.image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or min(img.shape[:2]) < 32:
+        return f"image must be (H, W, 3) uint8 with H, W >= 32, got {img.shape} {img.dtype}"
+    for name, a, shape in (("K", f.K, (3, 3)), ("R_WC", f.R_WC, (3, 3)), ("r_W", f.r_W, (3,))):
+        a = np.asarray(a, float)
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            return f"{name} must be finite with shape {shape}"
+    R = np.asarray(f.R_WC, float)
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
+        return "R_WC is not a rotation"
+    K = np.asarray(f.K, float)
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        return "K has a non-positive focal length"
+    if f.labels is not None and np.shape(f.labels) != img.shape[:2]:
+        return f"labels shape {np.shape(f.labels)} does not match image {img.shape[:2]}"
+    return None
+
+
+class HdaPipeline:
+    """Hazard detection and site selection over a window of frames.
+
+    Built once (holds the detector, the site finder and the ORB objects), then `run` per
+    imaging window.
+
+    Args:
+        config: HdaConfig (defaults if None).
+    """
+
+    def __init__(self, config: HdaConfig | None = None):
+        self.config = config or HdaConfig()
+        c = self.config
+        self.detector = make_detector(c)
+        self.finder = make_finder(c)
+        self.sfm = Sfm(
+            c.n_orb_features,
+            c.orb_grid,
+            c.orb_fast_threshold,
+            "guided",
+            c.ratio_test,
+            c.max_hamming,
+            c.subpixel,
+            c.epipolar_px,
+            c.reproj_px,
+            c.min_parallax_deg,
+        )
+
+    def dilate(self, hazard, frame: Frame) -> np.ndarray:
+        """Dilate a hazard mask by the safety margin, converted to pixels at the image
+        centre with the footprint model on z = 0 (across and along track differ)."""
+        m = self.config.safety_margin_m
+        if m <= 0:
+            return hazard
+        h, w = hazard.shape
+        ra, rl = fp.ground_resolution_m_per_px(
+            (w - 1) / 2, (h - 1) / 2, frame.K, frame.R_WC, frame.r_W
+        )
+        if not (np.isfinite(ra) and np.isfinite(rl)):
+            ra = rl = 1.0
+        kx, ky = max(1, round(m / ra)), max(1, round(m / rl))
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kx + 1, 2 * ky + 1))
+        return cv2.dilate(hazard.astype(np.uint8), k).astype(bool)
+
+    def _min_size_px(self, frame: Frame, shape) -> float:
+        """Smallest VFDE extent over the image (z = 0): a prefilter for the finders."""
+        h, w = shape
+        sizes = []
+        for v in np.linspace(0, h - 1, 5):
+            for u in np.linspace(0, w - 1, 5):
+                ew, eh = fp.vfde_extent_px(u, v, self.config.vfde_m, frame.K, frame.R_WC, frame.r_W)
+                if np.isfinite(ew):
+                    sizes.append(min(ew, eh))
+        return 0.8 * min(sizes) if sizes else 8.0
+
+    def run(self, frames: Sequence[Frame], reachable: Reachable | None = None) -> HdaResult:
+        """Run HDA on a window of frames.
+
+        Bad input never raises: it gives an HdaResult with no sites and a reason.
+
+        Args:
+            frames: two or more frames with navigation poses.
+            reachable: optional callable site_W -> (feasible, propellant_kg).
+
+        Returns:
+            HdaResult with sites sorted by J (rank 1 best).
+        """
+        t0 = time.perf_counter()
+        timings = dict.fromkeys(STAGES, 0.0)
+
+        def done(reason, diag=None, sites=()):
+            timings["total"] = time.perf_counter() - t0
+            return HdaResult(
+                tuple(sites), reason if not sites else None, diag or Diagnostics(), timings
+            )
+
+        try:
+            frames = list(frames) if frames is not None else []
+        except TypeError:
+            return done("frames is not a sequence")
+        if len(frames) == 0:
+            return done("no frames")
+        for i, f in enumerate(frames):
+            why = check_frame(f)
+            if why:
+                return done(f"frame {i}: {why}")
+        if len(frames) < 2:
+            return done("need at least two frames for structure from motion")
+        c = self.config
+        ref_index = c.ref_frame % len(frames)
+        ref = frames[ref_index]
+
+        t = time.perf_counter()
+        try:
+            class_map = self.detector.detect(ref)
+        except (ValueError, FileNotFoundError) as e:
+            return done(f"detection failed: {e}")
+        timings["detection"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        mask = self.dilate(hazard_mask(class_map), ref)
+        timings["mask"] = time.perf_counter() - t
+        diag = dict(mask=mask, class_map=class_map, ref_index=ref_index)
+        if mask.all():
+            return done("no hazard-free area in the mask", Diagnostics(**diag))
+
+        t = time.perf_counter()
+        cells = []
+        cands = self.finder.find(mask, self._min_size_px(ref, mask.shape), cells)
+        cands = cands[: c.max_candidates]
+        timings["site_finding"] = time.perf_counter() - t
+        diag.update(quadtree_cells=cells, candidates=cands)
+        if not cands:
+            return done("no hazard-free region large enough for the VFDE", Diagnostics(**diag))
+
+        t = time.perf_counter()
+        # Reference features only where they are used: inside the candidates.
+        feat_mask = np.zeros(mask.shape, np.uint8)
+        for cd in cands:
+            x0, y0, w, h = cd.box_px
+            feat_mask[max(y0, 0) : y0 + h, max(x0, 0) : x0 + w] = 255
+        pc = self.sfm.reconstruct(frames, ref_index, feat_mask)
+        timings["sfm"] = time.perf_counter() - t
+        diag.update(
+            points_W=pc.points_W,
+            points_px=pc.uv_ref,
+            n_keypoints=pc.n_keypoints,
+            n_matches=pc.n_matches,
+        )
+        if len(pc.points_W) < c.min_points_per_site:
+            return done(f"too few 3D points ({len(pc.points_W)})", Diagnostics(**diag))
+
+        t = time.perf_counter()
+        sites, fits, rejected = self._assess(cands, pc, ref)
+        timings["plane_fits"] = time.perf_counter() - t
+        diag.update(plane_fits=fits, rejected=rejected)
+
+        t = time.perf_counter()
+        ranked, counts = rank_sites(
+            sites, c.max_slope_deg, c.max_roughness_m, reachable, c.fuel_weight_per_kg, c.max_sites
+        )
+        timings["ranking"] = time.perf_counter() - t
+        if not ranked:
+            why = {}
+            for r in rejected:
+                if r:
+                    why[r] = why.get(r, 0) + 1
+            for k, n in counts.items():
+                if n:
+                    why[k] = why.get(k, 0) + n
+            summary = ", ".join(f"{k}: {n}" for k, n in why.items())
+            return done(f"no candidate passed the checks ({summary})", Diagnostics(**diag))
+        return done(None, Diagnostics(**diag), ranked)
+
+    def _assess(self, cands, pc, ref):
+        """Plane fit and footprint check of each candidate; unranked Sites."""
+        c = self.config
+        sites, fits, rejected = [], [], []
+        u, v = pc.uv_ref[:, 0], pc.uv_ref[:, 1]
+        for cd in cands:
+            cu, cv = cd.centre_px
+            if cd.shape == "disk":
+                inside = np.hypot(u - cu, v - cv) <= cd.size_px / 2
+                boundary = fp.disk_boundary_px(cu, cv, cd.size_px / 2)
+            else:
+                x0, y0, w, h = cd.box_px
+                inside = (u >= x0 - 0.5) & (u < x0 + w - 0.5) & (v >= y0 - 0.5) & (v < y0 + h - 0.5)
+                boundary = fp.box_boundary_px(x0, y0, w, h)
+            P = pc.points_W[inside]
+            if len(P) < c.min_points_per_site:
+                fits.append(None)
+                rejected.append("too few 3D points")
+                continue
+            fit = fit_plane(P, c.plane_fit, c.paper_shift_m)
+            if c.outlier_mad_k > 0:
+                # Gross SfM outliers (mis-tracks) are not relief: drop points far beyond the
+                # robust spread, never closer than the hazard tolerance, and refit once.
+                res = np.abs(P @ fit.normal_W - fit.d_m)
+                lim = max(c.outlier_mad_k * 1.4826 * np.median(res), c.max_roughness_m)
+                if (res <= lim).sum() >= c.min_points_per_site and (res > lim).any():
+                    fit = fit_plane(P[res <= lim], c.plane_fit, c.paper_shift_m)
+            fits.append(fit)
+            area, radius, centre = fp.region_on_plane(
+                boundary, cd.centre_px, ref.K, ref.R_WC, ref.r_W, fit.normal_W, fit.d_m
+            )
+            if not np.isfinite(area) or 2 * radius < c.vfde_m:
+                rejected.append("footprint smaller than the VFDE")
+                continue
+            rejected.append(None)
+            terms = cost_terms(
+                area, fit.slope_deg, fit.roughness_m, 10.0, c.max_slope_deg, c.max_roughness_m
+            )
+            sites.append(
+                Site(
+                    0,
+                    centre,
+                    area,
+                    radius,
+                    fit.slope_deg,
+                    fit.roughness_m,
+                    fit.roughness_rms_m,
+                    float("nan"),
+                    fit.n_points,
+                    terms,
+                    (float(cu), float(cv)),
+                )
+            )
+        return sites, fits, rejected

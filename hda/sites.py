@@ -1,0 +1,117 @@
+"""Site finders: one protocol, `find(mask, min_size_px) -> list[Candidate]`.
+
+The mask is True on hazards. Finders work in pixels only; whether a candidate's ground
+footprint holds the VFDE is checked afterwards with the exact footprint model, so
+min_size_px is a prefilter (the smallest VFDE extent anywhere in the image).
+"""
+
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from hda.types import Candidate
+
+
+class SiteFinder(Protocol):
+    """Anything that proposes hazard-free regions of a mask."""
+
+    def find(self, mask: np.ndarray, min_size_px: float, cells_out=None) -> list[Candidate]:
+        """Return candidates, largest first."""
+        ...
+
+
+class QuadtreeFinder:
+    """The paper's quadtree decomposition of the hazard mask.
+
+    A cell is split into four (halving width and height, so cells keep the image's
+    aspect ratio, which roughly matches the along-track foreshortening of a 45 deg view)
+    until it is homogeneous (all free or all hazard) or too small to split. Free leaves
+    whose smaller side is at least min_size_px are candidates. Homogeneity is an O(1)
+    lookup in the integral image of the mask.
+
+    Args:
+        min_cell_px: cells are not split below this side.
+    """
+
+    def __init__(self, min_cell_px: int = 8):
+        self.min_cell_px = int(min_cell_px)
+
+    def decompose(self, mask: np.ndarray) -> list[tuple[int, int, int, int, bool]]:
+        """Leaf cells (x0, y0, w, h, free) of the quadtree of a hazard mask."""
+        h, w = mask.shape
+        ii = cv2.integral(mask.astype(np.uint8))
+        cells, stack = [], [(0, 0, w, h)]
+        while stack:
+            x0, y0, cw, ch = stack.pop()
+            n = int(ii[y0 + ch, x0 + cw] - ii[y0, x0 + cw] - ii[y0 + ch, x0] + ii[y0, x0])
+            if n == 0 or n == cw * ch or min(cw, ch) < 2 * self.min_cell_px:
+                cells.append((x0, y0, cw, ch, n == 0))
+                continue
+            w1, h1 = cw // 2, ch // 2
+            stack += [
+                (x0, y0, w1, h1),
+                (x0 + w1, y0, cw - w1, h1),
+                (x0, y0 + h1, w1, ch - h1),
+                (x0 + w1, y0 + h1, cw - w1, ch - h1),
+            ]
+        return cells
+
+    def find(self, mask, min_size_px, cells_out=None):
+        """Free quadtree leaves of smaller side >= min_size_px, largest area first."""
+        cells = self.decompose(np.asarray(mask, bool))
+        if cells_out is not None:
+            cells_out.extend(cells)
+        out = [
+            Candidate(
+                (x0 + (cw - 1) / 2, y0 + (ch - 1) / 2), float(min(cw, ch)), "box", (x0, y0, cw, ch)
+            )
+            for x0, y0, cw, ch, free in cells
+            if free and min(cw, ch) >= min_size_px
+        ]
+        out.sort(key=lambda c: -c.box_px[2] * c.box_px[3])
+        return out
+
+
+class DistanceTransformFinder:
+    """Largest hazard-free disks from the distance transform of the free area.
+
+    Pixels outside the image count as hazards (nothing is known there). Peaks of the
+    distance transform are taken greedily, largest first; each accepted disk suppresses
+    peaks closer than its radius plus min_size_px / 2, so candidates are distinct.
+
+    Args:
+        max_candidates: most disks returned.
+    """
+
+    def __init__(self, max_candidates: int = 60):
+        self.max_candidates = int(max_candidates)
+
+    def find(self, mask, min_size_px, cells_out=None):
+        """Disks of diameter >= min_size_px, largest first."""
+        free = np.pad((~np.asarray(mask, bool)).astype(np.uint8), 1)
+        dt = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        r_min = 0.5 * float(min_size_px)
+        peak = (dt >= cv2.dilate(dt, np.ones((5, 5), np.uint8))) & (dt >= max(r_min, 1.0))
+        vs, us = np.nonzero(peak)
+        r = dt[vs, us]
+        order = np.argsort(-r, kind="stable")
+        us, vs, r = us[order].astype(float), vs[order].astype(float), r[order]
+        out = []
+        alive = np.ones(len(r), bool)
+        while alive.any() and len(out) < self.max_candidates:
+            i = int(np.argmax(alive))  # first alive = largest remaining
+            u, v, ri = us[i], vs[i], float(r[i])
+            # dt counts to the nearest hazard pixel centre; the free disk is 0.5 px smaller
+            rf = ri - 0.5
+            box = (int(u - rf), int(v - rf), int(2 * rf + 1), int(2 * rf + 1))
+            out.append(Candidate((u, v), 2 * rf, "disk", box))
+            alive &= np.hypot(us - u, vs - v) > ri + r_min
+        return out
+
+
+def make_finder(config) -> SiteFinder:
+    """Build the site finder named by an HdaConfig."""
+    if config.site_finder == "quadtree":
+        return QuadtreeFinder(config.quadtree_min_cell_px)
+    return DistanceTransformFinder(config.max_candidates)
