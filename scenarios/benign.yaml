@@ -1,0 +1,20 @@
+# benign.yaml: an easy landing zone, for checking the loop itself.
+# Gentle relief, few rocks (k = 0.01), a sparse crater field and nothing within 15 m
+# of the ILS; high sun (45 deg). The blind `ils` selector should land safely here.
+name: benign
+seed: 1
+terrain:
+  rms_slope_deg: 2.0
+  clear_radius_m: 15.0
+  rocks:
+    abundance_k: 0.01
+  craters:
+    density_scale: 0.2
+lighting:
+  sun_elevation_deg: 45.0
+  sun_azimuth_deg: 90.0
+camera:
+  width_px: 1024
+  height_px: 768
+hda:
+  selector: ils

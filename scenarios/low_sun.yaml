@@ -1,0 +1,18 @@
+# low_sun.yaml: the nominal terrain under a low sun (8 deg above the horizon).
+# Every rock and crater rim throws a long shadow (a 0.5 m rock: 3.6 m), so shadows
+# dominate the hazard mask: the case where the paper's shadow class matters most.
+name: low_sun
+seed: 1
+terrain:
+  rms_slope_deg: 4.0
+  rocks:
+    abundance_k: 0.05
+lighting:
+  sun_elevation_deg: 8.0
+  sun_azimuth_deg: 90.0
+camera:
+  width_px: 1024
+  height_px: 768
+hda:
+  selector: hda
+  detector: labels

@@ -1,0 +1,27 @@
+# nominal.yaml: the reference approach of the source paper.
+# The lander starts 400 m up and 400 m downrange of the intended landing site (ILS),
+# gliding at 10 m/s along its line of sight, camera canted 45 deg onto the ILS.
+# Moderate hazards: rock abundance k = 0.05 (Golombek-Rapp), the VIPER crater
+# size-frequency distribution, sun 30 deg above the horizon, from
+# the side (+y) so that shadows fall across the image.
+# Selector: the HDA pipeline with truth labels (perfect perception); try
+# `--set hda.selector=oracle` or `--set hda.detector=classical`.
+name: nominal
+seed: 1
+terrain:
+  rms_slope_deg: 4.0
+  rocks:
+    abundance_k: 0.05
+  craters:
+    density_scale: 1.0
+lighting:
+  sun_elevation_deg: 30.0
+  sun_azimuth_deg: 90.0
+camera:
+  width_px: 1024
+  height_px: 768
+hda:
+  selector: hda
+  detector: labels
+  n_frames: 3
+  imaging_window_s: 5.0

@@ -1,0 +1,170 @@
+"""The `lander` command line (DESIGN.md section 6). A thin layer over the package.
+
+Exit status: 0 when the command did its job, 2 for bad input (one line naming the file
+and the key), 1 for an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from pathlib import Path
+
+from sim.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line with exit status 2."""
+
+    def error(self, message):
+        print(f"lander: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_INPUT)
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario YAML file")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (dotted path; value parsed as YAML)",
+    )
+
+
+def _load(args):
+    from sim.scenario import load_scenario
+
+    spec = load_scenario(args.scenario, args.overrides)
+    if getattr(args, "seed", None) is not None:
+        spec = spec.model_copy(update={"seed": args.seed})
+    return spec
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_validate(args) -> int:
+    spec = _load(args)
+    print(f"{args.scenario}: valid scenario '{spec.name}' (sha256 {spec.sha256()[:12]})")
+    return EXIT_OK
+
+
+def cmd_schema(args) -> int:
+    from sim.scenario import json_schema
+
+    print(json.dumps(json_schema(), indent=2))
+    return EXIT_OK
+
+
+def cmd_render(args) -> int:
+    from sim.render import render_first_frame
+
+    spec = _load(args)
+    out = render_first_frame(spec, Path(args.out))
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    from sim.runner import outcome_line, run_cli
+
+    spec = _load(args)
+    summary = run_cli(spec, Path(args.out), scenario_file=args.scenario)
+    print(outcome_line(summary))
+    return EXIT_OK
+
+
+def cmd_bench(args) -> int:
+    from sim import bench
+
+    return bench.main(args)
+
+
+def cmd_replay(args) -> int:
+    from sim.recording import replay
+
+    return replay(Path(args.rrd), web=args.web, port=args.port)
+
+
+def cmd_mc(args) -> int:
+    from sim.mc_cli import main as mc_main
+
+    return mc_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `lander`."""
+    p = _Parser(prog="lander", description="Closed-loop lunar landing HDA testbed")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("run", help="fly one scenario to touchdown")
+    _scenario_args(s)
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--out", default="out/run", help="output folder (summary.json, run.rrd)")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("validate", help="check a scenario file")
+    _scenario_args(s)
+    s.set_defaults(func=cmd_validate)
+
+    s = sub.add_parser("schema", help="print the JSON Schema of scenario files")
+    s.set_defaults(func=cmd_schema)
+
+    s = sub.add_parser("render", help="render the first camera frame with its truth")
+    _scenario_args(s)
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("replay", help="open a run's recording in the rerun viewer")
+    s.add_argument("rrd", help="a run.rrd file")
+    s.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost")
+    s.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
+    s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("bench", help="benchmarks (numbers for README.md)")
+    s.add_argument("what", choices=["render", "guidance", "hda", "loop", "mc"])
+    s.add_argument("--scenario", default=None, help="scenario (default scenarios/nominal.yaml)")
+    s.add_argument("--repeats", type=int, default=None, help="repetitions (bench-specific)")
+    s.set_defaults(func=cmd_bench)
+
+    try:
+        from sim.mc_cli import add_parser as add_mc
+    except ImportError:  # pragma: no cover - only while the module is missing
+        add_mc = None
+    if add_mc is not None:
+        add_mc(sub, _scenario_args, cmd_mc)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `lander` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as e:
+        print(f"lander: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("lander: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the boundary: report, never a raw traceback dump
+        print(f"lander: internal error: {type(e).__name__}: {e}", file=sys.stderr)
+        if _debug():
+            traceback.print_exc()
+        return EXIT_INTERNAL
+
+
+def _debug() -> bool:
+    import os
+
+    return os.environ.get("LANDER_DEBUG", "") not in ("", "0")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

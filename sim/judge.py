@@ -1,0 +1,113 @@
+"""The outcome judge: physics and the terrain's truth decide how the landing went.
+
+Failure modes (DESIGN.md section 5): `tipped_over`, `hard_landing`, `lateral_speed`,
+`hazard_under_footprint`, `slope_exceeded`, `missed_site`, `fuel_exhausted`,
+`guidance_failed`, `no_safe_site`, `timeout`, `sim_error`. A run can have several.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.scenario import ScenarioSpec
+from sim.terrain import Terrain
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """The state at first footpad contact and after settling."""
+
+    time_s: float
+    position_m: np.ndarray  # COM at first contact
+    vertical_speed_mps: float  # positive down
+    horizontal_speed_mps: float
+    final_position_m: np.ndarray  # COM after settling
+    final_tilt_deg: float
+    pads_touching: tuple[int, ...]  # at the end of settling
+    other_parts_touched: tuple[str, ...]  # any time after first contact
+    rocks_touched: tuple[int, ...]  # terrain rock indices, any time after first contact
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Success and the named failures, with the truth numbers behind them."""
+
+    success: bool
+    failure_modes: tuple[str, ...]
+    terrain_slope_deg: float | None
+    max_hazard_height_m: float | None
+    miss_distance_m: float | None
+    site_truly_safe: bool | None
+
+
+def footprint_radius_m(spec: ScenarioSpec) -> float:
+    """Radius of the ground the lander stands on: pads plus a pad's width of margin."""
+    return spec.lander.leg_radius_m + 2.0 * spec.lander.footpad_radius_m
+
+
+def judge(
+    spec: ScenarioSpec,
+    terrain: Terrain,
+    touchdown: Touchdown | None,
+    site_W: np.ndarray | None,
+    *,
+    fuel_exhausted: bool,
+    guidance_failed: bool,
+    no_safe_site: bool,
+    timed_out: bool,
+) -> Verdict:
+    """Judge one run.
+
+    Args:
+        spec: the scenario (success criteria).
+        terrain: the truth.
+        touchdown: what happened at touchdown, or None if the lander never touched.
+        site_W: the site the selector chose (None when it found none; the lander then
+            flew to the ILS).
+        fuel_exhausted, guidance_failed, no_safe_site, timed_out: flags from the loop.
+    """
+    s = spec.success
+    modes: list[str] = []
+    slope = hazard = miss = None
+    truly_safe = None
+    if site_W is not None:
+        truth = terrain.footprint(float(site_W[0]), float(site_W[1]), radius_m=spec.hda.vfde_m / 2)
+        truly_safe = bool(
+            truth.slope_deg <= s.max_slope_deg
+            and truth.max_hazard_height_m <= s.max_hazard_height_m
+        )
+    if touchdown is not None:
+        x, y = float(touchdown.final_position_m[0]), float(touchdown.final_position_m[1])
+        under = terrain.footprint(x, y, radius_m=footprint_radius_m(spec))
+        slope, hazard = float(under.slope_deg), float(under.max_hazard_height_m)
+        rock_h = [float(terrain.rock_h_m[i]) for i in touchdown.rocks_touched]
+        if rock_h:  # a rock the lander actually hit counts whatever the raster says
+            hazard = max(hazard, max(rock_h))
+        if touchdown.final_tilt_deg > s.max_tilt_deg:
+            modes.append("tipped_over")
+        if touchdown.vertical_speed_mps > s.max_vertical_speed_mps:
+            modes.append("hard_landing")
+        if touchdown.horizontal_speed_mps > s.max_horizontal_speed_mps:
+            modes.append("lateral_speed")
+        if hazard > s.max_hazard_height_m or touchdown.other_parts_touched:
+            modes.append("hazard_under_footprint")
+        if slope > s.max_slope_deg:
+            modes.append("slope_exceeded")
+        target = site_W if site_W is not None else np.zeros(3)
+        miss = math.hypot(
+            float(touchdown.position_m[0] - target[0]), float(touchdown.position_m[1] - target[1])
+        )
+        if miss > s.max_miss_m:
+            modes.append("missed_site")
+    if fuel_exhausted:
+        modes.append("fuel_exhausted")
+    if guidance_failed:
+        modes.append("guidance_failed")
+    if no_safe_site:
+        modes.append("no_safe_site")
+    if timed_out or touchdown is None:
+        modes.append("timeout")
+    return Verdict(not modes, tuple(dict.fromkeys(modes)), slope, hazard, miss, truly_safe)

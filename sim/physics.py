@@ -1,0 +1,172 @@
+"""The lander's physics: the only place that steps MuJoCo.
+
+`Physics.step(thrust_N, torque_B_Nm)` applies the engine (along +z_B, within its
+throttle range) and the attitude torques, advances one timestep, and burns propellant
+(mdot = -T / (Isp g0)), updating the body's mass and inertia. Named accessors give the
+true state in W, like dm_control's Physics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim.world import World
+
+G0_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class ContactSummary:
+    """Contacts between the lander and the ground at one instant."""
+
+    pads_touching: tuple[int, ...]  # indices 0..3 of footpads in contact
+    other_parts: tuple[str, ...]  # names of non-pad lander geoms touching the ground
+    rocks_touched: tuple[int, ...]  # terrain rock indices touched by any lander geom
+
+
+class Physics:
+    """The simulated vehicle over its world.
+
+    Args:
+        world: the compiled world.
+        thrust_scale: true thrust / commanded thrust (a fault or a dispersion).
+        isp_s: true specific impulse (default: the scenario's).
+        mass_offset_kg: true minus nominal initial mass (dispersion).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        thrust_scale: float = 1.0,
+        isp_s: float | None = None,
+        mass_offset_kg: float = 0.0,
+    ):
+        self.world = world
+        self.model = world.model
+        self.data = mujoco.MjData(self.model)
+        self._spare = mujoco.MjData(self.model)  # mj_setConst uses an MjData as workspace
+        lan = world.spec.lander
+        self.thrust_scale = float(thrust_scale)
+        self.isp_s = float(isp_s if isp_s is not None else lan.isp_s)
+        self.dry_mass_kg = lan.dry_mass_kg + mass_offset_kg
+        self.propellant_kg = lan.propellant_kg
+        self.thrust_min_N = lan.throttle_min * lan.thrust_max_N
+        self.thrust_max_N = lan.throttle_max * lan.thrust_max_N
+        self.torque_max_Nm = lan.torque_max_Nm
+        self.thrust_N = 0.0  # actual thrust of the last step
+        self.propellant_used_kg = 0.0
+        self.fuel_exhausted = False
+        self._body = world.lander_body
+        self._inertia_per_kg = world.inertia_per_kg.copy()
+        ap = world.spec.approach
+        yaw = math.radians(ap.yaw_deg)
+        self.data.qpos[0:3] = ap.position_m
+        self.data.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self.data.qvel[0:3] = ap.velocity_mps
+        self.data.qvel[3:6] = ap.angular_velocity_radps
+        self._set_mass(self.dry_mass_kg + self.propellant_kg)
+        mujoco.mj_forward(self.model, self.data)
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, thrust_N: float, torque_B_Nm: np.ndarray) -> None:
+        """Advance one timestep with a thrust command [N] and body torques [N m]."""
+        cmd = float(thrust_N) if math.isfinite(thrust_N) else 0.0
+        # The engine is either off or within its throttle range.
+        if cmd < 0.5 * self.thrust_min_N or self.fuel_exhausted:
+            cmd = 0.0
+        else:
+            cmd = min(max(cmd, self.thrust_min_N), self.thrust_max_N)
+        actual = cmd * self.thrust_scale
+        dt = self.model.opt.timestep
+        burn = actual * dt / (self.isp_s * G0_MPS2)
+        if burn > self.propellant_kg:  # the last drops: thrust for the part of the step left
+            actual *= self.propellant_kg / burn
+            burn = self.propellant_kg
+            self.fuel_exhausted = True
+        tau = np.nan_to_num(np.asarray(torque_B_Nm, float), nan=0.0)
+        tau = np.clip(tau, -self.torque_max_Nm, self.torque_max_Nm)
+        w = self.world
+        self.data.ctrl[w.engine_actuator] = actual
+        self.data.ctrl[list(w.torque_actuators)] = tau
+        mujoco.mj_step(self.model, self.data)
+        self.thrust_N = actual
+        self.propellant_kg -= burn
+        self.propellant_used_kg += burn
+        self._set_mass(self.dry_mass_kg + self.propellant_kg)
+
+    def _set_mass(self, mass_kg: float) -> None:
+        # Without mj_setConst a free body keeps its old mass matrix (FIELD-NOTES section 1).
+        self.model.body_mass[self._body] = mass_kg
+        self.model.body_inertia[self._body] = self._inertia_per_kg * mass_kg
+        mujoco.mj_setConst(self.model, self._spare)
+
+    # ---------------------------------------------------------------- accessors
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s]."""
+        return float(self.data.time)
+
+    @property
+    def r_W(self) -> np.ndarray:
+        """Centre of mass position in W [m]."""
+        return self.data.xipos[self._body].copy()
+
+    @property
+    def v_W(self) -> np.ndarray:
+        """COM velocity in W [m/s] (free joint: linear velocity is in the world frame)."""
+        return self.data.qvel[0:3].copy()
+
+    @property
+    def q_WB(self) -> np.ndarray:
+        """Attitude quaternion (w, x, y, z), body to world."""
+        return self.data.qpos[3:7].copy()
+
+    @property
+    def R_WB(self) -> np.ndarray:
+        """Body-to-world rotation matrix."""
+        return self.data.xmat[self._body].reshape(3, 3).copy()
+
+    @property
+    def omega_B(self) -> np.ndarray:
+        """Angular velocity in B [rad/s] (free joint: angular velocity is in the body frame)."""
+        return self.data.qvel[3:6].copy()
+
+    @property
+    def mass_kg(self) -> float:
+        """Current total mass [kg]."""
+        return float(self.model.body_mass[self._body])
+
+    @property
+    def tilt_deg(self) -> float:
+        """Angle between z_B and W's +z [deg]."""
+        return math.degrees(math.acos(max(-1.0, min(1.0, self.R_WB[2, 2]))))
+
+    def pad_positions_W(self) -> np.ndarray:
+        """Footpad centres in W (4, 3)."""
+        return self.data.geom_xpos[list(self.world.pad_geoms)].copy()
+
+    def contacts(self) -> ContactSummary:
+        """Which lander parts touch the ground now."""
+        w = self.world
+        lander = set(w.lander_geoms)
+        pads = {g: i for i, g in enumerate(w.pad_geoms)}
+        touching, others, rocks = set(), set(), set()
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in lander and g2 not in lander:
+                mine, ground = g1, g2
+            elif g2 in lander and g1 not in lander:
+                mine, ground = g2, g1
+            else:
+                continue
+            if mine in pads:
+                touching.add(pads[mine])
+            else:
+                others.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, mine))
+            if ground in w.rock_geom_to_rock:
+                rocks.add(w.rock_geom_to_rock[ground])
+        return ContactSummary(tuple(sorted(touching)), tuple(sorted(others)), tuple(sorted(rocks)))

@@ -1,0 +1,170 @@
+"""Site selectors behind one interface: `ils` (blind), `oracle` (truth) and `hda`.
+
+`ils` and `oracle` are the baselines any HDA is judged against: blind landing at the
+intended site, and perfect knowledge of the terrain (the upper bound). `hda` runs the
+flight software's pipeline on the frames of the imaging window with navigation poses.
+Only the oracle reads the truth; it is a baseline, not flight software.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from hda.config import HdaConfig
+from hda.pipeline import HdaPipeline
+from hda.types import Frame, HdaResult
+from sim.scenario import ScenarioSpec
+from sim.terrain import Terrain
+
+Reachable = Callable[[np.ndarray], tuple[bool, float]]
+
+# The oracle keeps this far inside the safe region so that guidance's landing error
+# (about a metre) cannot carry the footprint into a hazard.
+_ORACLE_MARGIN_M = 1.5
+# The oracle asks guidance about at most this many of the nearest safe sites.
+_ORACLE_MAX_QUERIES = 40
+
+
+@dataclass(frozen=True)
+class Selection:
+    """A selector's answer.
+
+    Attributes:
+        site_W: selected touchdown point on the ground in W, or None (no safe site).
+        reason: why there is no site (None when there is one).
+        sites: ranked candidate sites as plain dicts (for summary.json and the recording).
+        compute_s: wall-clock compute time of the selection [s].
+        hda_result: the HDA pipeline's result (hda selector only).
+    """
+
+    site_W: np.ndarray | None
+    reason: str | None
+    sites: list[dict] = field(default_factory=list)
+    compute_s: float = 0.0
+    hda_result: HdaResult | None = None
+
+
+class IlsSelector:
+    """Blind: always the intended landing site."""
+
+    name = "ils"
+
+    def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
+        """The ILS, whatever the frames show."""
+        site = np.zeros(3)
+        return Selection(site, None, [{"rank": 1, "centre_m": site.tolist()}])
+
+
+class OracleSelector:
+    """Perfect knowledge: the truly safe site nearest the ILS that guidance can reach.
+
+    Args:
+        terrain: the truth.
+        spec: the scenario (VFDE and tolerances).
+    """
+
+    name = "oracle"
+
+    def __init__(self, terrain: Terrain, spec: ScenarioSpec):
+        self.terrain = terrain
+        self.spec = spec
+        h = spec.hda
+        self.safety = terrain.safety_map(
+            spacing_m=0.5,
+            vfde_m=h.vfde_m,
+            max_slope_deg=min(h.max_slope_deg, spec.success.max_slope_deg),
+            max_relief_m=min(h.max_hazard_height_m, spec.success.max_hazard_height_m),
+        )
+
+    def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
+        """The nearest reachable safe cell, kept a margin inside the safe region."""
+        t0 = time.perf_counter()
+        sm = self.safety
+        safe = sm.safe.astype(np.uint8)
+        # Distance (m) from each safe cell to the nearest unsafe one.
+        depth_m = cv2.distanceTransform(safe, cv2.DIST_L2, 5) * sm.spacing_m
+        ok = depth_m >= _ORACLE_MARGIN_M
+        rows, cols = np.nonzero(ok)
+        if rows.size == 0:
+            return Selection(
+                None, "no truly safe site in the map", compute_s=time.perf_counter() - t0
+            )
+        x = sm.x0_m + cols * sm.spacing_m
+        y = sm.y0_m + rows * sm.spacing_m
+        order = np.argsort(np.hypot(x, y), kind="stable")
+        for rank, i in enumerate(order[:_ORACLE_MAX_QUERIES]):
+            site = np.array([x[i], y[i], float(self.terrain.elevation(x[i], y[i]))])
+            feasible, propellant_kg = reachable(site)
+            if feasible:
+                entry = {
+                    "rank": 1,
+                    "centre_m": site.tolist(),
+                    "propellant_kg": float(propellant_kg),
+                    "queries": rank + 1,
+                }
+                return Selection(site, None, [entry], compute_s=time.perf_counter() - t0)
+        return Selection(None, "no reachable safe site", compute_s=time.perf_counter() - t0)
+
+
+class HdaSelector:
+    """The HDA pipeline (flight software) on the imaging window's frames."""
+
+    name = "hda"
+
+    def __init__(self, spec: ScenarioSpec):
+        h = spec.hda
+        self.config = HdaConfig(
+            detector=h.detector,
+            site_finder=h.site_finder,
+            vfde_m=h.vfde_m,
+            safety_margin_m=h.safety_margin_m,
+            max_slope_deg=h.max_slope_deg,
+            max_roughness_m=h.max_hazard_height_m,
+            max_sites=h.max_sites,
+            **({"model_path": h.model_path} if h.model_path else {}),
+        )
+        self.pipeline = HdaPipeline(self.config)
+
+    def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
+        """Run the pipeline; the best-ranked site, or why there is none."""
+        t0 = time.perf_counter()
+        result = self.pipeline.run(frames, reachable=reachable)
+        compute_s = time.perf_counter() - t0
+        sites = [site_to_dict(s) for s in result.sites]
+        if not result.sites:
+            return Selection(None, result.reason or "no site", sites, compute_s, result)
+        return Selection(
+            np.asarray(result.sites[0].centre_W, float), None, sites, compute_s, result
+        )
+
+
+def site_to_dict(s) -> dict:
+    """A `hda.types.Site` as plain JSON-ready data."""
+    return {
+        "rank": int(s.rank),
+        "centre_m": [float(v) for v in s.centre_W],
+        "area_m2": float(s.area_m2),
+        "radius_m": float(s.radius_m),
+        "slope_deg": float(s.slope_deg),
+        "roughness_m": float(s.roughness_m),
+        "roughness_rms_m": float(s.roughness_rms_m),
+        "J": float(s.cost_J),
+        "n_points": int(s.n_points),
+        "cost_terms": {k: float(v) for k, v in s.cost_terms.items()},
+        "propellant_kg": None if s.propellant_kg is None else float(s.propellant_kg),
+    }
+
+
+def make_selector(spec: ScenarioSpec, terrain: Terrain):
+    """The selector the scenario asks for."""
+    kind = spec.hda.selector
+    if kind == "ils":
+        return IlsSelector()
+    if kind == "oracle":
+        return OracleSelector(terrain, spec)
+    return HdaSelector(spec)
