@@ -1,0 +1,84 @@
+"""Fake run functions for campaign tests (same signature as `sim.runner.run_one`).
+
+They return a deterministic summary computed from the (dispersed) spec and the run's
+seeds, with a DESIGN.md section 6 shape, so campaign code can be tested without the
+closed loop. Imported by worker processes as ``fake_runs:<name>``, so this folder must be
+on ``sys.path`` (pytest puts it there; spawned workers inherit the parent's path).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from sim.seeding import run_streams
+
+_SUCCESS_PROBABILITY = {"ils": 0.4, "oracle": 0.95, "hda": 0.8}
+
+
+def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+    """A deterministic summary: success and touchdown from the run's seeds and spec."""
+    start_s = time.perf_counter()
+    rng = run_streams(spec.seed, run_index, terrain_seed).misc
+    u, miss_m, fuel_kg = rng.random(), rng.gamma(2.0, 1.5), rng.normal(150.0, 10.0)
+    p = _SUCCESS_PROBABILITY[spec.hda.selector]
+    # Low sun and many rocks make landing harder, so the report has trends to show.
+    p *= min(1.0, spec.lighting.sun_elevation_deg / 20.0) * (1.0 - spec.terrain.rocks.abundance_k)
+    success = bool(u < p)
+    modes = (
+        []
+        if success
+        else (["hazard_under_footprint"] if u < 0.9 else ["tipped_over", "hard_landing"])
+    )
+    x0, y0, _ = spec.approach.position_m
+    latency_s = (
+        spec.hda.latency_s if spec.hda.latency_s is not None else time.perf_counter() - start_s
+    )
+    return {
+        "schema_version": 1,
+        "scenario": {"name": spec.name, "sha256": spec.sha256()},
+        "seed": spec.seed,
+        "success": success,
+        "failure_modes": modes,
+        "touchdown": {
+            "time_s": 60.0 + u,
+            "position_m": [(x0 + 400.0) * 0.01 + miss_m * (u - 0.5), y0 * 0.01 + miss_m * 0.3, 0.0],
+            "vertical_speed_mps": 1.0 + u,
+            "horizontal_speed_mps": 0.5 * u,
+            "tilt_deg": 10.0 * u,
+        },
+        "site": {
+            "selected_m": [0.0, 0.0, 0.0],
+            "miss_distance_m": float(miss_m),
+            "distance_from_ils_m": 0.0,
+            "truly_safe": success,
+        },
+        "hda": {"latency_s": float(latency_s), "frames": 3},
+        "guidance": {
+            "fuel_used_kg": float(fuel_kg),
+            "replans": 2,
+            "max_solve_s": time.perf_counter() - start_s,
+        },
+        "terrain_seed": terrain_seed,
+        "wall_s": time.perf_counter() - start_s,
+    }
+
+
+def slow_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+    """`fast_run` after a short sleep, so a campaign can be killed midway."""
+    time.sleep(0.4)
+    return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+def raising_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+    """`fast_run`, except that run 2 raises."""
+    if run_index == 2:
+        raise RuntimeError("forced failure of run 2")
+    return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+def crashing_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+    """`fast_run`, except that run 1 kills its worker process (like a segfault would)."""
+    if run_index == 1:
+        os._exit(3)
+    return fast_run(spec, run_index, out_dir, terrain_seed)

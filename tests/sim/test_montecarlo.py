@@ -1,0 +1,357 @@
+"""Monte Carlo campaigns with fake run functions (tests/sim/fake_runs.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from sim.errors import InputError
+from sim.montecarlo import (
+    bench_mc,
+    comparable_record,
+    format_summary,
+    load_campaign,
+    run_campaign,
+    sample_run,
+)
+from sim.scenario import ScenarioSpec, load_scenario
+from sim.stats import wilson_interval
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+
+DISPERSED = [
+    "dispersions.position_sigma_m=[5.0, 5.0, 2.0]",
+    "dispersions.velocity_sigma_mps=[0.3, 0.3, 0.2]",
+    "dispersions.nav_position_bias_sigma_m=1.0",
+    "dispersions.nav_position_noise_m=0.2",
+    "dispersions.sun_elevation_deg=[10.0, 40.0]",
+    "dispersions.sun_azimuth_deg=[90.0, 270.0]",
+    "dispersions.terrain_seed=per_run",
+    "dispersions.rock_abundance_k=[0.02, 0.1]",
+    "dispersions.crater_density_scale=[0.5, 1.5]",
+    "dispersions.thrust_error_sigma=0.02",
+    "dispersions.isp_error_sigma=0.01",
+    "dispersions.mass_error_sigma_kg=10.0",
+    "dispersions.hda_latency_s=[2.0, 12.0]",
+]
+
+
+@pytest.fixture(scope="module")
+def spec() -> ScenarioSpec:
+    return load_scenario(None, ["name=mc-test", *DISPERSED])
+
+
+def _comparable(records):
+    return [comparable_record(r) for r in records]
+
+
+def _run_files(out_dir: Path) -> list[str]:
+    return sorted(p.name for p in (out_dir / "runs").glob("*.json"))
+
+
+# --------------------------------------------------------------------------- stats
+def test_wilson_interval_known_values():
+    low, high = wilson_interval(8, 10)
+    assert low == pytest.approx(0.4902, abs=1e-4)
+    assert high == pytest.approx(0.9433, abs=1e-4)
+    assert wilson_interval(0, 10)[0] == 0.0
+    assert wilson_interval(10, 10)[1] == 1.0
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+# --------------------------------------------------------------------------- dispersions
+def test_dispersions_depend_only_on_seed_and_index_and_stay_in_range(spec):
+    run_spec, values, terrain_seed = sample_run(spec, 7, 3)
+    again = sample_run(spec, 7, 3)
+    assert again[1] == values and again[2] == terrain_seed and again[0] == run_spec
+    assert sample_run(spec, 7, 4)[1] != values
+    assert sample_run(spec, 8, 3)[1] != values
+
+    assert run_spec.seed == 7
+    assert 10.0 <= values["sun_elevation_deg"] <= 40.0
+    assert 90.0 <= values["sun_azimuth_deg"] <= 270.0
+    assert 0.02 <= values["rock_abundance_k"] <= 0.1
+    assert 0.5 <= values["crater_density_scale"] <= 1.5
+    assert 2.0 <= values["hda_latency_s"] <= 12.0
+    assert terrain_seed == values["terrain_seed"]
+    # Applied to the run spec.
+    assert run_spec.lighting.sun_elevation_deg == values["sun_elevation_deg"]
+    assert run_spec.terrain.rocks.abundance_k == values["rock_abundance_k"]
+    assert run_spec.terrain.craters.density_scale == values["crater_density_scale"]
+    assert run_spec.hda.latency_s == values["hda_latency_s"]
+    assert run_spec.navigation.position_noise_m == 0.2
+    assert run_spec.approach.position_m[0] == pytest.approx(-400.0 + values["position_offset_x_m"])
+    assert run_spec.approach.velocity_mps[2] == pytest.approx(
+        -7.0 + values["velocity_offset_z_mps"]
+    )
+    assert run_spec.lander.thrust_max_N == pytest.approx(4500.0 * (1 + values["thrust_error"]))
+    assert run_spec.lander.isp_s == pytest.approx(320.0 * (1 + values["isp_error"]))
+    assert run_spec.lander.dry_mass_kg == pytest.approx(700.0 + values["mass_error_kg"])
+
+    # Turning one dispersion off leaves the others' values alone.
+    fewer = load_scenario(None, ["name=mc-test", *DISPERSED[1:]])
+    _, fewer_values, _ = sample_run(fewer, 7, 3)
+    assert "position_offset_x_m" not in fewer_values
+    assert all(fewer_values[k] == v for k, v in values.items() if not k.startswith("position_"))
+
+    # No dispersions: nothing varies, the terrain is the campaign seed's.
+    plain_spec, plain_values, plain_terrain = sample_run(ScenarioSpec(), 5, 2)
+    assert plain_values == {} and plain_terrain is None
+    assert plain_spec == ScenarioSpec(seed=5)
+
+
+def test_impossible_dispersion_is_an_input_error():
+    bad = load_scenario(None, ["dispersions.sun_elevation_deg=[50.0, 120.0]"])
+    with pytest.raises(InputError, match="dispersions.sun_elevation_deg"):
+        for i in range(20):
+            sample_run(bad, 0, i)
+    with pytest.raises(InputError, match="dispersions.rock_abundance_k"):
+        run_campaign(
+            load_scenario(None, ["dispersions.rock_abundance_k=[0.2, 0.1]"]),
+            2,
+            0,
+            Path("/nonexistent/never-made"),
+            run_fn="fake_runs:fast_run",
+        )
+
+
+# --------------------------------------------------------------------------- campaigns
+def test_six_run_campaign_writes_records_parquet_report_and_summary(spec, tmp_path):
+    out = tmp_path / "mc"
+    result = run_campaign(spec, 6, 11, out, workers=0, run_fn="fake_runs:fast_run", progress=False)
+
+    assert _run_files(out) == sorted(f"{i}.json" for i in range(6))
+    assert len(result.records) == 6
+    for i, record in enumerate(result.records):
+        assert record["index"] == i and record["campaign_seed"] == 11
+        assert record["dispersion"] == sample_run(spec, 11, i)[1]
+        assert record["run_seed"]["terrain_seed"] == record["dispersion"]["terrain_seed"]
+
+    table = pq.read_table(out / "results.parquet")
+    assert table.num_rows == 6
+    columns = set(table.column_names)
+    for col in (
+        "selector",
+        "success",
+        "failure_modes",
+        "fm_sim_error",
+        "fm_hazard_under_footprint",
+        "miss_distance_m",
+        "fuel_used_kg",
+        "hda_latency_s",
+        "wall_s",
+        "disp_sun_elevation_deg",
+        "disp_rock_abundance_k",
+    ):
+        assert col in columns
+    assert table.column("success").to_pylist() == [r["success"] for r in result.records]
+
+    page = (out / "report.html").read_text()
+    assert result.report_path == out / "report.html"
+    assert page.count("data:image/png;base64,") >= 6
+
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["scenario_sha256"] == spec.sha256()
+    assert (meta["n_runs"], meta["seed"], meta["selectors"]) == (6, 11, None)
+
+    text = format_summary(result)
+    k = sum(r["success"] for r in result.records)
+    low, high = wilson_interval(k, 6)
+    assert f"[{100 * low:.1f}%, {100 * high:.1f}%]" in text
+    assert "ils" in text
+
+
+def test_selectors_fly_the_same_dispersions_and_pair_up(spec, tmp_path):
+    out = tmp_path / "cmp"
+    result = run_campaign(
+        spec,
+        3,
+        2,
+        out,
+        workers=0,
+        selectors=["ils", "oracle", "hda"],
+        run_fn="fake_runs:fast_run",
+        progress=False,
+        report=False,
+    )
+    assert _run_files(out) == sorted(
+        f"{s}-{i}.json" for s in ("ils", "oracle", "hda") for i in range(3)
+    )
+    assert sorted(r["index"] for r in result.records) == list(range(9))
+    for i in range(3):
+        mine = [r for r in result.records if r["run_index"] == i]
+        assert [r["selector"] for r in mine] == ["ils", "oracle", "hda"]
+        assert all(r["dispersion"] == mine[0]["dispersion"] for r in mine)
+    assert [row["selector"] for row in result.table] == ["ils", "oracle", "hda"]
+    assert all(row["n"] == 3 for row in result.table)
+    text = format_summary(result)
+    assert "oracle" in text and "hda" in text
+
+
+def test_a_raising_run_is_recorded_as_sim_error_and_the_rest_complete(spec, tmp_path):
+    result = run_campaign(
+        spec,
+        4,
+        0,
+        tmp_path,
+        workers=0,
+        run_fn="fake_runs:raising_run",
+        progress=False,
+        report=False,
+    )
+    assert len(result.records) == 4
+    bad = result.records[2]
+    assert bad["success"] is False and bad["failure_modes"] == ["sim_error"]
+    assert "forced failure of run 2" in bad["error"] and "Traceback" in bad["error"]
+    assert all(r["summary"] is not None for i, r in enumerate(result.records) if i != 2)
+    assert result.table[0]["failure_counts"]["sim_error"] == 1
+
+
+def test_a_run_that_kills_its_worker_is_blamed_alone(spec, tmp_path):
+    result = run_campaign(
+        spec,
+        4,
+        0,
+        tmp_path,
+        workers=2,
+        run_fn="fake_runs:crashing_run",
+        progress=False,
+        report=False,
+    )
+    assert [r["failure_modes"] == ["sim_error"] for r in result.records] == [
+        False,
+        True,
+        False,
+        False,
+    ]
+    assert "worker process died" in result.records[1]["error"]
+
+
+def test_resuming_into_another_scenarios_folder_is_refused(spec, tmp_path):
+    run_campaign(
+        spec, 2, 0, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False, report=False
+    )
+    other = spec.model_copy(update={"name": "another"})
+    with pytest.raises(InputError, match="scenario_sha256") as info:
+        run_campaign(other, 2, 0, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False)
+    assert "\n" not in str(info.value) and "campaign.json" in str(info.value)
+    with pytest.raises(InputError, match="seed"):
+        run_campaign(spec, 2, 1, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False)
+
+
+def test_killed_campaign_resumes_to_the_same_records(spec, tmp_path):
+    n_runs, seed = 8, 3
+    out = tmp_path / "killed"
+    script = textwrap.dedent(
+        f"""
+        import sys
+        sys.path[:0] = [{str(REPO)!r}, {str(HERE)!r}]
+        from sim.montecarlo import run_campaign
+        from sim.scenario import load_scenario
+        if __name__ == "__main__":
+            spec = load_scenario(None, {["name=mc-test", *DISPERSED]!r})
+            run_campaign(spec, {n_runs}, {seed}, {str(out)!r}, workers=2,
+                         run_fn="fake_runs:slow_run", progress=False)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "runs").is_dir() and len(_run_files(out)) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the campaign ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        try:  # its orphaned pool workers, in the session this test started
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    partial = _run_files(out)
+    assert 2 <= len(partial) < n_runs
+    assert not (out / "results.parquet").exists()
+
+    resumed = run_campaign(
+        spec,
+        n_runs,
+        seed,
+        out,
+        workers=2,
+        run_fn="fake_runs:slow_run",
+        progress=False,
+        report=False,
+    )
+    assert resumed.resumed_runs == len(partial)
+    assert _run_files(out) == sorted(f"{i}.json" for i in range(n_runs))
+    assert [r["index"] for r in resumed.records] == list(range(n_runs))
+    assert pq.read_table(out / "results.parquet").num_rows == n_runs
+
+    # An uninterrupted campaign (in-process here) gives the same records.
+    whole = run_campaign(
+        spec,
+        n_runs,
+        seed,
+        tmp_path / "whole",
+        workers=0,
+        run_fn="fake_runs:fast_run",
+        progress=False,
+        report=False,
+    )
+    assert _comparable(resumed.records) == _comparable(whole.records)
+    _, on_disk = load_campaign(out)
+    assert _comparable(on_disk) == _comparable(resumed.records)
+
+
+def test_dask_local_cluster_gives_the_same_records_as_local_processes(spec, tmp_path):
+    pytest.importorskip(
+        "distributed", reason="dask.distributed is not installed (pip install -e '.[dask]')"
+    )
+    kwargs = {"run_fn": "fake_runs:fast_run", "progress": False, "report": False}
+    local = run_campaign(
+        spec, 4, 5, tmp_path / "local", workers=2, selectors=["ils", "hda"], **kwargs
+    )
+    dask = run_campaign(
+        spec, 4, 5, tmp_path / "dask", dask_local=2, selectors=["ils", "hda"], **kwargs
+    )
+    assert len(dask.records) == 8
+    assert _comparable(dask.records) == _comparable(local.records)
+
+
+def test_campaign_on_a_running_dask_scheduler(spec, tmp_path):
+    distributed = pytest.importorskip(
+        "distributed", reason="dask.distributed is not installed (pip install -e '.[dask]')"
+    )
+    kwargs = {"run_fn": "fake_runs:fast_run", "progress": False, "report": False}
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+    ) as cluster:
+        remote = run_campaign(
+            spec, 3, 5, tmp_path / "remote", scheduler=cluster.scheduler_address, **kwargs
+        )
+    local = run_campaign(spec, 3, 5, tmp_path / "local", workers=0, **kwargs)
+    assert _comparable(remote.records) == _comparable(local.records)
+
+
+def test_bench_mc_reports_runs_per_minute(spec):
+    result = bench_mc(
+        spec, n_runs=2, run_fn="fake_runs:fast_run", configs=("local-1", "dask-local-2")
+    )
+    assert set(result["configs"]) == {"local-1", "dask-local-2"}
+    local = result["configs"]["local-1"]
+    assert local["runs_per_min"] > 0 and local["wall_s"] > 0
+    dask = result["configs"]["dask-local-2"]
+    assert "skipped" in dask or dask["runs_per_min"] > 0
