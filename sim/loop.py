@@ -33,6 +33,9 @@ from sim.scenario import ScenarioSpec
 from sim.selectors import Selection
 
 _UP = np.array([0.0, 0.0, 1.0])
+# Above this height (lowest footpad over the terrain) nothing can touch the ground
+# within one control step, so the physics steps a whole control period in one call.
+_BLOCK_STEP_HEIGHT_M = 5.0
 
 
 @dataclass
@@ -155,18 +158,22 @@ def fly(
             cmd = controller.step(nav)
         timer.add("guidance_s", t0)
 
-        # Physics, with first contact caught at the physics rate.
+        # Physics: in one block high up; step by step near the ground, so that first
+        # contact is caught at the physics rate.
         t0 = time.perf_counter()
-        for _ in range(substeps):
-            physics.step(cmd.thrust_N, cmd.torque_B_Nm)
-            if touch_t is None and physics.data.ncon and _touching(physics):
-                touch_t = physics.time_s
-                res.touchdown = first_contact(physics)
-                controller.step(navigation.estimate(physics), touchdown=True)
-                res.events.append({"t_s": touch_t, "event": "touchdown"})
-                break
-        if touch_t is not None:
-            track_contacts(physics, res)
+        if touch_t is None and height_above_ground_m(physics) > _BLOCK_STEP_HEIGHT_M:
+            physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
+        else:
+            for _ in range(substeps):
+                physics.step(cmd.thrust_N, cmd.torque_B_Nm)
+                if touch_t is None and physics.data.ncon and _touching(physics):
+                    touch_t = physics.time_s
+                    res.touchdown = first_contact(physics)
+                    controller.step(navigation.estimate(physics), touchdown=True)
+                    res.events.append({"t_s": touch_t, "event": "touchdown"})
+                    break
+            if touch_t is not None:
+                track_contacts(physics, res)
         timer.add("physics_s", t0)
 
         t0 = time.perf_counter()
@@ -182,6 +189,13 @@ def fly(
         res.touchdown = settled(physics, res.touchdown)
     res.timings_s = timer.totals
     return res
+
+
+def height_above_ground_m(physics: Physics) -> float:
+    """Height of the lowest footpad bottom over the terrain below it (truth)."""
+    pads = physics.pad_positions_W()
+    ground = physics.world.terrain.elevation(pads[:, 0], pads[:, 1])
+    return float(np.min(pads[:, 2] - ground) - physics.world.geometry.pad_radius_m)
 
 
 def _touching(physics: Physics) -> bool:

@@ -17,6 +17,8 @@ import numpy as np
 from sim.world import World
 
 G0_MPS2 = 9.80665
+# The dynamics' mass is refreshed when it is this far from the burn's (0.005 % of the lander).
+_MASS_UPDATE_KG = 0.05
 
 
 @dataclass(frozen=True)
@@ -72,8 +74,12 @@ class Physics:
         mujoco.mj_forward(self.model, self.data)
 
     # ---------------------------------------------------------------- stepping
-    def step(self, thrust_N: float, torque_B_Nm: np.ndarray) -> None:
-        """Advance one timestep with a thrust command [N] and body torques [N m]."""
+    def step(self, thrust_N: float, torque_B_Nm: np.ndarray, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` timesteps with a thrust command [N] and body torques [N m].
+
+        The command is held over the steps (a zero-order hold, as a flight computer
+        would). The mass follows the burn at least every 0.05 kg.
+        """
         cmd = float(thrust_N) if math.isfinite(thrust_N) else 0.0
         # The engine is either off or within its throttle range.
         if cmd < 0.5 * self.thrust_min_N or self.fuel_exhausted:
@@ -81,9 +87,9 @@ class Physics:
         else:
             cmd = min(max(cmd, self.thrust_min_N), self.thrust_max_N)
         actual = cmd * self.thrust_scale
-        dt = self.model.opt.timestep
-        burn = actual * dt / (self.isp_s * G0_MPS2)
-        if burn > self.propellant_kg:  # the last drops: thrust for the part of the step left
+        duration_s = self.model.opt.timestep * n_steps
+        burn = actual * duration_s / (self.isp_s * G0_MPS2)
+        if burn > self.propellant_kg:  # the last drops: thrust for the part of the time left
             actual *= self.propellant_kg / burn
             burn = self.propellant_kg
             self.fuel_exhausted = True
@@ -92,17 +98,25 @@ class Physics:
         w = self.world
         self.data.ctrl[w.engine_actuator] = actual
         self.data.ctrl[list(w.torque_actuators)] = tau
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, n_steps)
         self.thrust_N = actual
         self.propellant_kg -= burn
         self.propellant_used_kg += burn
-        self._set_mass(self.dry_mass_kg + self.propellant_kg)
+        mass_kg = self.dry_mass_kg + self.propellant_kg
+        if abs(mass_kg - self.mass_kg) >= _MASS_UPDATE_KG or self.fuel_exhausted:
+            self._set_mass(mass_kg)
 
     def _set_mass(self, mass_kg: float) -> None:
         # Without mj_setConst a free body keeps its old mass matrix (FIELD-NOTES section 1).
+        # mj_setConst costs ~70 us with this model, so it runs only when the mass moved.
         self.model.body_mass[self._body] = mass_kg
         self.model.body_inertia[self._body] = self._inertia_per_kg * mass_kg
         mujoco.mj_setConst(self.model, self._spare)
+
+    @property
+    def propellant_model_kg(self) -> float:
+        """Propellant as the dynamics see it now (lags the burn by under 0.05 kg)."""
+        return self.mass_kg - self.dry_mass_kg
 
     # ---------------------------------------------------------------- accessors
     @property

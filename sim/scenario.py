@@ -315,7 +315,7 @@ class FaultSpec(_Spec):
 class SimSpec(_Spec):
     """Simulation settings."""
 
-    physics_dt_s: Annotated[float, Field(gt=0, le=0.02)] = 0.004
+    physics_dt_s: Annotated[float, Field(gt=0, le=0.02)] = 0.002
     max_time_s: PosFloat = 150.0
     record: bool = True
     record_hz: PosFloat = 10.0

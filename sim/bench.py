@@ -1,0 +1,182 @@
+"""`lander bench render|guidance|hda|loop|mc`: the numbers that go into README.md.
+
+Each benchmark prints what it measured and the target it is held against. Wall times
+on a shared machine vary; run them on an otherwise idle machine.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from sim.scenario import load_scenario
+
+DEFAULT_SCENARIO = "scenarios/nominal.yaml"
+
+
+def _spec(args, overrides=()):
+    return load_scenario(args.scenario or DEFAULT_SCENARIO, list(overrides))
+
+
+def _ok(value: float, target: float) -> str:
+    return "ok" if value <= target else "OVER TARGET"
+
+
+def bench_render(args) -> int:
+    """World build time and frame times at 1024 x 768 and 2592 x 1944."""
+    from sim.build import build
+    from sim.camera import Camera
+    from sim.physics import Physics
+
+    repeats = args.repeats or 5
+    print(f"render bench: {args.scenario or DEFAULT_SCENARIO}, median of {repeats} frames")
+    for w, h in ((1024, 768), (2592, 1944)):
+        spec = _spec(args, [f"camera.width_px={w}", f"camera.height_px={h}"])
+        t0 = time.perf_counter()
+        built = build(spec)
+        build_s = time.perf_counter() - t0
+        physics = Physics(built.world)
+        t0 = time.perf_counter()
+        cam = Camera(built.world)
+        renderer_s = time.perf_counter() - t0
+        times = {"rgb": [], "rgb+depth+seg": []}
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            cam.render(physics.data, 0.0, depth=False, seg=False)
+            times["rgb"].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            cam.render(physics.data, 0.0)
+            times["rgb+depth+seg"].append(time.perf_counter() - t0)
+        cam.close()
+        target = 0.5 if w == 1024 else 1.5
+        rgb = statistics.median(times["rgb"])
+        full = statistics.median(times["rgb+depth+seg"])
+        fine = built.terrain.fine.z_m.shape
+        print(
+            f"  {w}x{h}: world build {build_s:.2f} s (terrain {built.terrain_s:.2f} s, model "
+            f"{built.world_s:.2f} s; target <= 10 s {_ok(build_s, 10)}), renderer {renderer_s:.2f} s; "
+            f"fine hfield {fine[1]}x{fine[0]}, {len(built.world.rock_geom_to_rock)} rock geoms"
+        )
+        print(f"    frame RGB {rgb * 1000:.0f} ms (target <= {target} s {_ok(rgb, target)}), RGB+depth+seg {full * 1000:.0f} ms")
+    return 0
+
+
+def bench_guidance(args) -> int:
+    """Cold and warm solve times and propellant against the convex reference."""
+    from guidance.bench import bench_guidance as run, format_report
+
+    print(format_report(run(repeats=args.repeats or 5)))
+    return 0
+
+
+def bench_hda(args) -> int:
+    """Per-stage HDA timings in the form of the paper's Table 1, on rendered frames."""
+    from hda.bench import bench_hda as run
+    from hda.bench import format_table
+    from hda.config import HdaConfig
+
+    n_runs = args.repeats or 100
+    spec = _spec(args)
+    frames = rendered_window(spec)
+    print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
+    for finder in ("quadtree", "distance"):
+        cfg = HdaConfig(detector="labels", site_finder=finder)
+        print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
+    try:
+        from hda.network import bench_network, default_model_path
+    except ImportError:
+        print("network: not available (hda.network missing)")
+        return 0
+    try:
+        d = bench_network(default_model_path(), width=1024, height=768)
+        for k, v in d.items():
+            print(f"  {k}: {v}")
+    except Exception as e:  # noqa: BLE001 - a bench reports what it could not measure
+        print(f"network bench skipped: {e}")
+    return 0
+
+
+def rendered_window(spec):
+    """The imaging window's frames of a scenario (truth labels, navigation poses)."""
+    from guidance.attitude import AttitudeController
+    from hda.types import Frame
+    from sim.build import build
+    from sim.camera import Camera
+    from sim.labels import TruthLabeller
+    from sim.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
+    from sim.navigation import Navigation
+    from sim.physics import Physics
+    from sim.runner import vehicle_params
+
+    built = build(spec)
+    physics = Physics(built.world)
+    nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
+    cam = Camera(built.world)
+    lab = TruthLabeller(built.terrain, spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg, spec.success.max_slope_deg, spec.lighting.shadows)
+    R_BC, r_BC = camera_mount(physics, cam)
+    att = AttitudeController(vehicle_params(spec))
+    frames = []
+    shots = frame_times_s(spec)
+    substeps = max(1, round(1.0 / (spec.guidance.control_hz * physics.model.opt.timestep)))
+    while shots:
+        n = nav.estimate(physics)
+        if physics.time_s >= shots[0] - 1e-9:
+            shots.pop(0)
+            f = cam.render(physics.data, physics.time_s)
+            pose = nav_camera_pose(n, R_BC, r_BC)
+            frames.append(Frame(f.rgb, f.K, pose.R_WC, pose.r_W, f.t_s, lab.label(f, built.world.rock_geom_to_rock)))
+            continue
+        cmd = imaging_hold(n, att, 1.62)
+        for _ in range(substeps):
+            physics.step(cmd.thrust_N, cmd.torque_B_Nm)
+    cam.close()
+    return frames
+
+
+def bench_loop(args) -> int:
+    """Wall time of one nominal run split into its stages; physics real-time factor."""
+    from sim.runner import run_one
+
+    spec = _spec(args)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        summary = run_one(spec, 0, Path(tmp))
+        wall_s = time.perf_counter() - t0
+    t = summary["wall_timings_s"]
+    sim_s = summary["sim_time_s"]
+    print(f"loop bench: {spec.name}, one run, {sim_s:.1f} s of simulated flight")
+    for k, v in t.items():
+        print(f"  {k:<20} {v:7.2f} s")
+    print(f"  {'total':<20} {wall_s:7.2f} s   (target <= 30 s {_ok(wall_s, 30)}, goal 15 s)")
+    rtf = sim_s / max(t.get("physics_s", 1e-9), 1e-9)
+    print(f"  physics alone: {rtf:.0f} x real time (target >= 100 x {'ok' if rtf >= 100 else 'UNDER TARGET'})")
+    print(f"  outcome: {'landed' if summary['success'] else summary['failure_modes']}")
+    return 0
+
+
+def bench_mc(args) -> int:
+    """Runs per minute with 1 and 2 local workers and a 2-worker Dask LocalCluster."""
+    from sim.montecarlo import bench_mc as run
+
+    spec = _spec(args, ["camera.width_px=1024", "camera.height_px=768"])
+    n = args.repeats or 4
+    d = run(spec, n_runs=n)
+    print(f"mc bench: {spec.name}, {n} runs per configuration")
+    base = None
+    for name, r in d["configs"].items():
+        if "skipped" in r:
+            print(f"  {name:<14} skipped: {r['skipped']}")
+            continue
+        base = base or r["runs_per_min"]
+        print(
+            f"  {name:<14} {r['runs_per_min']:6.2f} runs/min  ({r['wall_s']:.0f} s, speed-up "
+            f"{r['runs_per_min'] / base:.2f} x)  -> 100 runs in {100 / r['runs_per_min']:.0f} min"
+        )
+    return 0
+
+
+def main(args) -> int:
+    """Dispatch `lander bench WHAT`."""
+    return {"render": bench_render, "guidance": bench_guidance, "hda": bench_hda, "loop": bench_loop, "mc": bench_mc}[args.what](args)
