@@ -13,7 +13,11 @@ class HdaConfig:
         vfde_m: vehicle footprint plus GNC dispersion: the minimum safe diameter [m].
         safety_margin_m: extra clearance added around hazards by dilating the mask [m].
         max_slope_deg: slope tolerance [deg].
-        max_roughness_m: hazard height (max plane residual) tolerance [m].
+        max_roughness_m: roughness tolerance [m] (the paper's 0.3 m hazard height).
+        roughness_measure: which plane residual is held against it and enters J: 'rms'
+            (default) or 'max'. SfM points scatter about 0.2 m at 566 m range, so the
+            largest residual measures the noise, not the ground; hazards of 0.3 m are
+            found by the detector and the mask.
         plane_fit: 'tls' (total least squares) or 'paper' (G p = 1 in shifted coordinates).
         paper_shift_m: height of the coordinate origin above the points' centroid for the
             paper's plane fit (so the plane never passes through the origin) [m].
@@ -51,6 +55,7 @@ class HdaConfig:
     safety_margin_m: float = 0.5
     max_slope_deg: float = 10.0
     max_roughness_m: float = 0.3
+    roughness_measure: str = "rms"
     plane_fit: str = "tls"
     paper_shift_m: float = 1000.0
     n_orb_features: int = 4000
@@ -79,6 +84,8 @@ class HdaConfig:
             raise ValueError(f"detector must be labels|classical|network, got {self.detector!r}")
         if self.site_finder not in ("quadtree", "distance"):
             raise ValueError(f"site_finder must be quadtree|distance, got {self.site_finder!r}")
+        if self.roughness_measure not in ("rms", "max"):
+            raise ValueError(f"roughness_measure must be rms|max, got {self.roughness_measure!r}")
         if self.plane_fit not in ("tls", "paper"):
             raise ValueError(f"plane_fit must be tls|paper, got {self.plane_fit!r}")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:

@@ -3,17 +3,17 @@
 - LabelsDetector: the frame's truth labels (perfect perception, for testing the rest).
 - ClassicalDetector: a non-learned baseline (dark-tail shadow threshold, local contrast
   for rocks and crater rims).
-- NetworkDetector: the learned detector (MobileNetV2-based, run by onnxruntime); the
-  hazard-network issue delivers the model.
+- NetworkDetector: the learned detector (MobileNetV2 + FPN-lite, run by onnxruntime),
+  defined in hda.network and re-exported here.
 """
 
-from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.network import ModelError, ModelNotFoundError, NetworkDetector  # noqa: F401
 from hda.types import Frame
 
 
@@ -76,45 +76,6 @@ class ClassicalDetector:
         out[keep[lab]] = L.ROCK
         out[shadow] = L.SHADOW
         return out
-
-
-class NetworkDetector:
-    """The learned hazard detector, run by onnxruntime (imported lazily).
-
-    The model file and its input/output contract come with the hazard-network issue;
-    until then this loads any ONNX model that takes (1, 3, H, W) float32 RGB in [0, 1]
-    and returns (1, C, h, w) per-class scores in hda.labels order.
-
-    Args:
-        model_path: ONNX file; default hda/models/hazard.onnx.
-        long_side_px: the image is resized so its long side has this many pixels (the
-            paper trains at 1024).
-    """
-
-    def __init__(self, model_path=None, long_side_px=1024):
-        path = Path(model_path) if model_path else Path(__file__).parent / "models" / "hazard.onnx"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"hazard network model not found at {path}: train and export it "
-                "(lander train) or use detector='labels' or 'classical'"
-            )
-        try:
-            import onnxruntime as ort
-        except ImportError as e:  # pragma: no cover - onnxruntime is a dependency
-            raise ImportError("NetworkDetector needs onnxruntime: pip install onnxruntime") from e
-        self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        self.input_name = self.session.get_inputs()[0].name
-        self.long_side_px = long_side_px
-
-    def detect(self, frame: Frame) -> np.ndarray:
-        """Return the class map (argmax of the network's scores, resized back)."""
-        h, w = frame.image.shape[:2]
-        s = self.long_side_px / max(h, w)
-        img = cv2.resize(frame.image, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
-        x = (img.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
-        scores = self.session.run(None, {self.input_name: x})[0][0]
-        cls = np.argmax(scores, axis=0).astype(np.uint8)
-        return cv2.resize(cls, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
 def make_detector(config) -> Detector:

@@ -180,7 +180,13 @@ class HdaPipeline:
 
         t = time.perf_counter()
         ranked, counts = rank_sites(
-            sites, c.max_slope_deg, c.max_roughness_m, reachable, c.fuel_weight_per_kg, c.max_sites
+            sites,
+            c.max_slope_deg,
+            c.max_roughness_m,
+            reachable,
+            c.fuel_weight_per_kg,
+            c.max_sites,
+            c.roughness_measure,
         )
         timings["ranking"] = time.perf_counter() - t
         if not ranked:
@@ -230,8 +236,9 @@ class HdaPipeline:
                 rejected.append("footprint smaller than the VFDE")
                 continue
             rejected.append(None)
+            roughness = fit.roughness_rms_m if c.roughness_measure == "rms" else fit.roughness_m
             terms = cost_terms(
-                area, fit.slope_deg, fit.roughness_m, 10.0, c.max_slope_deg, c.max_roughness_m
+                area, fit.slope_deg, roughness, 10.0, c.max_slope_deg, c.max_roughness_m
             )
             sites.append(
                 Site(

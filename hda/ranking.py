@@ -30,6 +30,7 @@ def rank_sites(
     reachable: Reachable | None = None,
     fuel_weight_per_kg=0.0,
     max_sites=None,
+    roughness_measure="max",
 ):
     """Reject, cost and rank sites.
 
@@ -43,6 +44,8 @@ def rank_sites(
             adds fuel_weight_per_kg * propellant_kg to J.
         fuel_weight_per_kg: weight of the propellant term [1/kg].
         max_sites: keep at most this many.
+        roughness_measure: 'max' (largest plane residual) or 'rms' (RMS residual) is
+            held against max_roughness_m.
 
     Returns:
         (ranked sites tuple, counts of rejections by reason).
@@ -52,7 +55,8 @@ def rank_sites(
         if not s.slope_deg <= max_slope_deg:
             rejected["slope"] += 1
             continue
-        if not s.roughness_m <= max_roughness_m:
+        roughness = s.roughness_rms_m if roughness_measure == "rms" else s.roughness_m
+        if not roughness <= max_roughness_m:
             rejected["roughness"] += 1
             continue
         terms = dict(s.cost_terms)

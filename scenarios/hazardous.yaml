@@ -1,15 +1,19 @@
 # hazardous.yaml: a dangerous landing zone around the ILS.
-# Rock abundance k = 0.15 (Golombek-Rapp: a rock field near a fresh crater) and a
-# crater field three times the VIPER spec density; a 1.5 m boulder sits at the ILS, so
-# a blind landing there fails. Sun 30 deg. The oracle (truth) and the HDA must divert.
+# Within 40 m of the ILS: rock abundance k = 0.15 (Golombek-Rapp: a blocky field, as
+# near a fresh crater) and three times the VIPER crater density; beyond it, nominal
+# terrain (k = 0.05). A 1.5 m boulder sits on the ILS, so a blind landing there fails.
+# Sun 30 deg. The oracle (truth) and the HDA must divert out of the zone.
 name: hazardous
 seed: 1
 terrain:
-  rms_slope_deg: 5.0
+  rms_slope_deg: 4.0
   rocks:
-    abundance_k: 0.15
-  craters:
-    density_scale: 3.0
+    abundance_k: 0.05
+  zone:
+    centre_m: [0.0, 0.0]
+    radius_m: 40.0
+    rock_abundance_k: 0.15
+    crater_density_scale: 3.0
   placed_rocks:
     - {x_m: 0.0, y_m: 0.0, diameter_m: 1.5}
 lighting:

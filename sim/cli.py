@@ -96,6 +96,21 @@ def cmd_mc(args) -> int:
     return mc_main(args)
 
 
+def cmd_dataset(args) -> int:
+    from sim.dataset import generate
+
+    splits = generate(Path(args.out), args.n, args.scenario, args.views_per_world, args.base_seed)
+    counts = ", ".join(f"{k} {len(v['images'])}" for k, v in splits.items())
+    print(f"wrote {args.out}: {counts} images")
+    return EXIT_OK
+
+
+def cmd_train(args) -> int:
+    from hda.train.train import run as train_run
+
+    return train_run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `lander`."""
     p = _Parser(prog="lander", description="Closed-loop lunar landing HDA testbed")
@@ -131,6 +146,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default=None, help="scenario (default scenarios/nominal.yaml)")
     s.add_argument("--repeats", type=int, default=None, help="repetitions (bench-specific)")
     s.set_defaults(func=cmd_bench)
+
+    s = sub.add_parser("dataset", help="render hazard-network training images with truth")
+    s.add_argument("--out", required=True, help="dataset folder")
+    s.add_argument("-n", type=int, required=True, help="number of images")
+    s.add_argument("--scenario", default=None, help="base scenario (default: embedded defaults)")
+    s.add_argument("--views-per-world", type=int, default=4, help="viewpoints per terrain")
+    s.add_argument("--base-seed", type=int, default=1000, help="first terrain seed")
+    s.set_defaults(func=cmd_dataset)
+
+    s = sub.add_parser("train", help="train the hazard network and export it to ONNX")
+    from hda.train.train import add_arguments as _train_args
+
+    _train_args(s)
+    s.set_defaults(func=cmd_train)
 
     try:
         from sim.mc_cli import add_parser as add_mc

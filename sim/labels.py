@@ -20,9 +20,9 @@ from hda import labels as L
 from sim.camera import RenderedFrame
 from sim.terrain import Terrain
 
-# A rock counts as a hazard label when it stands at least the hazard tolerance: smaller
-# ones are everywhere (Golombek-Rapp) and are no threat to a lander (DESIGN.md 4).
-LABEL_MIN_ROCK_HEIGHT_M = 0.3
+# A rock counts as a hazard label from two thirds of the 0.3 m tolerance (a 0.25 m rock on
+# a gentle swell already breaks it); smaller ones are everywhere and harmless.
+LABEL_MIN_ROCK_HEIGHT_M = 0.2
 # A crater counts when its floor lies at least this deep below its rim.
 LABEL_MIN_CRATER_RELIEF_M = 0.3
 # Local slope is measured over this baseline (a footpad-to-footpad scale).

@@ -13,12 +13,13 @@ import os
 import tempfile
 import time
 import traceback
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from guidance.controller import Controller
-from guidance.divert import PlannerConfig
+from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.vehicle import VehicleParams
 from sim.build import build
 from sim.camera import Camera
@@ -53,6 +54,24 @@ def vehicle_params(spec: ScenarioSpec) -> VehicleParams:
         inertia_kgm2=tuple(float(v) for v in lander_inertia_kgm2(spec, lan.dry_mass_kg + lan.propellant_kg)),
         h_term_m=g.h_term_m,
         v_td_mps=g.v_td_mps,
+    )
+
+
+def planning_vehicle(spec: ScenarioSpec, vehicle: VehicleParams) -> VehicleParams:
+    """The vehicle the planner plans for: the top of the throttle range held in reserve.
+
+    A fuel-optimal plan brakes at full thrust at the end; a controller following it
+    then has no authority left for errors and the re-plans turn infeasible. The
+    planner gets ``thrust_max * (1 - plan_thrust_margin)`` and a pointing cone
+    ``plan_tilt_margin_deg`` narrower; the controller keeps the full envelope.
+    """
+    margin = spec.guidance.plan_thrust_margin
+    t_max = vehicle.thrust_max_N * (1.0 - margin)
+    return replace(
+        vehicle,
+        thrust_max_N=t_max,
+        throttle_min=min(vehicle.thrust_min_N / t_max, 1.0),
+        max_tilt_deg=vehicle.max_tilt_deg - spec.guidance.plan_tilt_margin_deg,
     )
 
 
@@ -97,11 +116,9 @@ def run_one(
             spec.lighting.shadows,
         )
     selector = make_selector(spec, built.terrain)
-    controller = Controller(
-        vehicle_params(spec),
-        PlannerConfig(n_nodes=spec.guidance.n_nodes),
-        replan_hz=spec.guidance.replan_hz,
-    )
+    vehicle = vehicle_params(spec)
+    planner = DivertPlanner(planning_vehicle(spec, vehicle), PlannerConfig(n_nodes=spec.guidance.n_nodes))
+    controller = Controller(vehicle, replan_hz=spec.guidance.replan_hz, planner=planner)
     recorder = NullRecorder()
     if spec.sim.record and out_dir is not None:
         recorder = Recorder(Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz)

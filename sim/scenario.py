@@ -92,6 +92,15 @@ class PlacedCrater(_Spec):
     fresh: bool = True
 
 
+class HazardZone(_Spec):
+    """A disk with its own rock abundance and crater density (e.g. a rock field at the ILS)."""
+
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    radius_m: PosFloat = 40.0
+    rock_abundance_k: Annotated[float, Field(ge=0, le=0.5)] = 0.15
+    crater_density_scale: NonNegFloat = 3.0
+
+
 class DemSpec(_Spec):
     """An imported DEM: GeoTIFF (posting read from its tags unless given) or .npy."""
 
@@ -122,6 +131,7 @@ class TerrainSpec(_Spec):
     clear_radius_m: NonNegFloat = Field(
         0.0, description="no procedural rocks/craters within this radius of the ILS"
     )
+    zone: HazardZone | None = Field(None, description="a hazard zone with its own densities")
     dem: DemSpec | None = None
 
     @model_validator(mode="after")
@@ -199,10 +209,17 @@ class CameraSpec(_Spec):
 
 # --------------------------------------------------------------------------- approach
 class ApproachSpec(_Spec):
-    """Initial state in W (DESIGN.md section 4a)."""
+    """Initial state in W (DESIGN.md section 4a).
+
+    The default velocity adds 4 m/s cross-track to DESIGN's (7, 0, -7) m/s along the
+    line of sight. Flying straight down the line of sight puts the ILS at the focus of
+    expansion, where structure from motion sees no parallax: on nominal.yaml the
+    triangulated points were 1.0 m (median) off the DEM, 9.8 m within 20 m of the ILS;
+    with the cross-track component, 0.23 m and 0.24 m (`tests/hda/test_sfm_rendered.py`).
+    """
 
     position_m: Vec3 = (-400.0, 0.0, 400.0)
-    velocity_mps: Vec3 = (7.0, 0.0, -7.0)
+    velocity_mps: Vec3 = (7.0, 4.0, -7.0)
     yaw_deg: float = 0.0
     angular_velocity_radps: Vec3 = (0.0, 0.0, 0.0)
 
@@ -230,7 +247,7 @@ class HdaSpec(_Spec):
 
     selector: Literal["ils", "oracle", "hda"] = "ils"
     detector: Literal["labels", "classical", "network"] = "labels"
-    site_finder: Literal["quadtree", "distance"] = "quadtree"
+    site_finder: Literal["quadtree", "distance"] = "distance"
     imaging_window_s: PosFloat = 5.0
     n_frames: Annotated[int, Field(ge=1, le=50)] = 3
     latency_s: NonNegFloat | None = Field(
@@ -257,6 +274,12 @@ class GuidanceSpec(_Spec):
     max_speed_mps: PosFloat = 30.0
     h_term_m: PosFloat = Field(12.0, description="terminal gate height above the site")
     v_td_mps: PosFloat = Field(0.9, description="terminal vertical descent speed")
+    plan_thrust_margin: Annotated[float, Field(ge=0, lt=0.5)] = Field(
+        0.15, description="fraction of max thrust the plan leaves to the feedback"
+    )
+    plan_tilt_margin_deg: Annotated[float, Field(ge=0, lt=30)] = Field(
+        5.0, description="how much narrower the plan's pointing cone is than the vehicle's"
+    )
 
 
 # --------------------------------------------------------------------------- success

@@ -673,6 +673,21 @@ def _make_craters(spec: TerrainSpec, rng: np.random.Generator, half_m: float) ->
         fresh = rng.random(n) < cs.fresh_fraction
         depth_f = np.where(fresh, 1.0, rng.uniform(*_DEGRADED_DEPTH_FACTOR, size=n))
         rim_f = np.where(fresh, 1.0, rng.uniform(*_DEGRADED_RIM_FACTOR, size=n))
+        zone = spec.zone
+        if zone is not None and zone.crater_density_scale > cs.density_scale:
+            # The zone's denser crater field: extra craters inside its disk.
+            zone_km2 = math.pi * zone.radius_m**2 / 1e6
+            nz = rng.poisson(zone_km2 * (zone.crater_density_scale - cs.density_scale) * cs.a_per_km2 * (lo - hi))
+            dz = (lo - rng.random(nz) * (lo - hi)) ** (-1.0 / cs.b)
+            rz = zone.radius_m * np.sqrt(rng.random(nz))
+            tz = rng.uniform(0, 2 * np.pi, nz)
+            x = np.concatenate([x, zone.centre_m[0] + rz * np.cos(tz)])
+            y = np.concatenate([y, zone.centre_m[1] + rz * np.sin(tz)])
+            d = np.concatenate([d, dz])
+            fz = rng.random(nz) < cs.fresh_fraction
+            fresh = np.concatenate([fresh, fz])
+            depth_f = np.concatenate([depth_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_DEPTH_FACTOR, size=nz))])
+            rim_f = np.concatenate([rim_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_RIM_FACTOR, size=nz))])
         keep = np.hypot(x, y) - _CLEAR_CRATER_RADII * d / 2 >= spec.clear_radius_m
         if spec.clear_radius_m <= 0:
             keep[:] = True
@@ -782,32 +797,20 @@ def _make_rocks(
         float,
     )
     x = y = d = np.zeros(0)
-    if procedural and rs.abundance_k > 0:
-        table_d, table_cum = _rock_table(rs.abundance_k, rs.d_min_m, rs.d_max_m)
-        per_m2 = table_cum[-1]
-        area = (fine.x_max_m - fine.x0_m) * (fine.y_max_m - fine.y0_m)
-        n = rng.poisson(per_m2 * area)
-        x = rng.uniform(fine.x0_m, fine.x_max_m, n)
-        y = rng.uniform(fine.y0_m, fine.y_max_m, n)
-        # Extra rocks on fresh craters' ejecta (annulus R..2R): (factor - 1) x density.
-        extra = max(0.0, rs.ejecta_factor - 1.0)
-        r_c = cr.d / 2
-        near = (
-            cr.fresh
-            & (cr.x + 2 * r_c >= fine.x0_m)
-            & (cr.x - 2 * r_c <= fine.x_max_m)
-            & (cr.y + 2 * r_c >= fine.y0_m)
-            & (cr.y - 2 * r_c <= fine.y_max_m)
-        )
-        ring_area = np.pi * (_EJECTA_OUTER_RADII**2 - 1.0) * r_c[near] ** 2
-        n_ej = rng.poisson(extra * per_m2 * ring_area)
-        owner = np.repeat(np.flatnonzero(near), n_ej)
-        u, theta = rng.random(owner.size), rng.uniform(0, 2 * np.pi, owner.size)
-        rad = r_c[owner] * np.sqrt(1.0 + (_EJECTA_OUTER_RADII**2 - 1.0) * u)
-        x = np.concatenate([x, cr.x[owner] + rad * np.cos(theta)])
-        y = np.concatenate([y, cr.y[owner] + rad * np.sin(theta)])
-        d = np.interp(rng.random(x.size) * per_m2, table_cum, table_d)
-        keep = np.asarray(fine.contains(x, y))
+    if procedural:
+        zone = spec.zone
+        if zone is None:
+            x, y, d = _sample_rocks(rs, rs.abundance_k, rng, fine, cr)
+        else:
+            # Background abundance outside the zone, the zone's own inside it.
+            xb, yb, db = _sample_rocks(rs, rs.abundance_k, rng, fine, cr)
+            xz, yz, dz = _sample_rocks(rs, zone.rock_abundance_k, rng, fine, cr)
+            outside = np.hypot(xb - zone.centre_m[0], yb - zone.centre_m[1]) > zone.radius_m
+            inside = np.hypot(xz - zone.centre_m[0], yz - zone.centre_m[1]) <= zone.radius_m
+            x = np.concatenate([xb[outside], xz[inside]])
+            y = np.concatenate([yb[outside], yz[inside]])
+            d = np.concatenate([db[outside], dz[inside]])
+        keep = np.ones(x.size, bool)
         if spec.clear_radius_m > 0:
             keep &= np.hypot(x, y) >= spec.clear_radius_m + d / 2
         x, y, d = x[keep], y[keep], d[keep]
@@ -822,6 +825,38 @@ def _make_rocks(
         ),
         len(placed),
     )
+
+
+def _sample_rocks(rs, k: float, rng: np.random.Generator, fine: Grid, cr: _Craters):
+    """Golombek-Rapp rocks of abundance k over the fine grid, plus fresh-crater ejecta."""
+    if k <= 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    table_d, table_cum = _rock_table(k, rs.d_min_m, rs.d_max_m)
+    per_m2 = table_cum[-1]
+    area = (fine.x_max_m - fine.x0_m) * (fine.y_max_m - fine.y0_m)
+    n = rng.poisson(per_m2 * area)
+    x = rng.uniform(fine.x0_m, fine.x_max_m, n)
+    y = rng.uniform(fine.y0_m, fine.y_max_m, n)
+    # Extra rocks on fresh craters' ejecta (annulus R..2R): (factor - 1) x density.
+    extra = max(0.0, rs.ejecta_factor - 1.0)
+    r_c = cr.d / 2
+    near = (
+        cr.fresh
+        & (cr.x + 2 * r_c >= fine.x0_m)
+        & (cr.x - 2 * r_c <= fine.x_max_m)
+        & (cr.y + 2 * r_c >= fine.y0_m)
+        & (cr.y - 2 * r_c <= fine.y_max_m)
+    )
+    ring_area = np.pi * (_EJECTA_OUTER_RADII**2 - 1.0) * r_c[near] ** 2
+    n_ej = rng.poisson(extra * per_m2 * ring_area)
+    owner = np.repeat(np.flatnonzero(near), n_ej)
+    u, theta = rng.random(owner.size), rng.uniform(0, 2 * np.pi, owner.size)
+    rad = r_c[owner] * np.sqrt(1.0 + (_EJECTA_OUTER_RADII**2 - 1.0) * u)
+    x = np.concatenate([x, cr.x[owner] + rad * np.cos(theta)])
+    y = np.concatenate([y, cr.y[owner] + rad * np.sin(theta)])
+    d = np.interp(rng.random(x.size) * per_m2, table_cum, table_d)
+    keep = np.asarray(fine.contains(x, y))
+    return x[keep], y[keep], d[keep]
 
 
 def _geom_flags(rocks: _Rocks, geom_min_m: float) -> np.ndarray:

@@ -1,0 +1,266 @@
+"""The learned hazard detector: a MobileNetV2 + FPN-lite segmentation network in ONNX,
+run by onnxruntime (one session per detector, built once).
+
+Model contract (checked at load):
+- one input ``image``: (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32
+  (the detector pads);
+- one output ``logits``: (N, 5, H / s, W / s) class scores in hda.labels order
+  (safe, rock, crater, shadow, slope); s is the output stride (2 for the shipped model,
+  read from the metadata ``output_stride``, else inferred);
+- optional metadata (ONNX metadata_props): ``classes`` (comma-separated names, must match
+  hda.labels), ``long_side_px`` (input policy), ``safe_logit_bias`` (subtracted from the
+  safe score before the argmax, chosen on the validation split for safe-pixel precision).
+
+Input policy: the frame is resized so that its long side is ``long_side_px`` (the paper's
+1024) with INTER_AREA, padded to a multiple of 32, run, and the class map is brought back
+to the frame's resolution (logits upsampled bilinearly to the network input, argmax,
+then nearest to the frame size).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hda import labels as L
+from hda.types import Frame
+
+DEFAULT_MODEL = Path(__file__).parent / "models" / "hazard_mnv2.onnx"
+CLASS_NAMES = tuple(L.NAMES[i] for i in range(len(L.NAMES)))
+TRAIN_HINT = "lander train --data DIR --out {path}"
+
+
+class ModelError(ValueError):
+    """The hazard model file is unusable (corrupt, wrong input shape or classes)."""
+
+
+class ModelNotFoundError(ModelError, FileNotFoundError):
+    """The hazard model file does not exist."""
+
+
+def _hint(path) -> str:
+    return f"train one with `{TRAIN_HINT.format(path=path)}` or use detector 'labels'/'classical'"
+
+
+def make_session(path, intra_op_threads: int = 2, spinning: bool = False):
+    """An onnxruntime CPU session with the testbed's options (FIELD-NOTES section 4)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(intra_op_threads)
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+
+
+def class_boxes(class_map: np.ndarray, classes=(L.ROCK, L.CRATER), min_px: int = 1) -> list:
+    """Boxes of the connected components (8-connected) of the given classes.
+
+    Returns dicts with ``category_id`` (hda.labels id), ``bbox`` [x, y, w, h] (COCO
+    order, pixels) and ``area`` (pixels of the component).
+    """
+    out = []
+    for c in classes:
+        n, _, stats, _ = cv2.connectedComponentsWithStats(
+            (class_map == c).astype(np.uint8), connectivity=8
+        )
+        keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_px) + 1
+        for s in stats[keep]:
+            x, y, bw, bh, a = (int(v) for v in s)
+            out.append({"category_id": int(c), "bbox": [x, y, bw, bh], "area": a})
+    return out
+
+
+class NetworkDetector:
+    """The learned hazard detector.
+
+    Args:
+        model_path: ONNX file (default: the shipped hda/models/hazard_mnv2.onnx).
+        long_side_px: input policy: resize so the long side has this many pixels
+            (default: the model's ``long_side_px`` metadata, else 1024); 0 or None with
+            ``full_resolution=True`` runs the frame at its own size.
+        intra_op_threads: onnxruntime intra-op threads.
+        spinning: let onnxruntime's threads spin (faster, burns a core while idle).
+        full_resolution: run at the frame's resolution (padded) instead of resizing.
+
+    Raises:
+        ModelNotFoundError: the file does not exist.
+        ModelError: the file is not a loadable ONNX model, or its input/outputs do not
+            match the contract above.
+    """
+
+    def __init__(
+        self,
+        model_path=None,
+        long_side_px: int | None = None,
+        intra_op_threads: int = 2,
+        spinning: bool = False,
+        full_resolution: bool = False,
+    ):
+        path = Path(model_path) if model_path else DEFAULT_MODEL
+        self.path = path
+        if not path.is_file():
+            raise ModelNotFoundError(f"hazard model not found: {path}; {_hint(path)}")
+        try:
+            self.session = make_session(path, intra_op_threads, spinning)
+        except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph types
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ModelError(f"cannot load hazard model {path}: {first[:200]}; {_hint(path)}") from None
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 3:
+            shapes = [i.shape for i in inputs]
+            raise ModelError(
+                f"hazard model {path} must take one (N, 3, H, W) image, has inputs {shapes}; "
+                f"{_hint(path)}"
+            )
+        if inputs[0].type != "tensor(float)":
+            raise ModelError(f"hazard model {path} input must be float32; {_hint(path)}")
+        out_shape = outputs[0].shape
+        meta = self.session.get_modelmeta().custom_metadata_map
+        n_cls = out_shape[1] if len(out_shape) == 4 else None
+        if not isinstance(n_cls, int) or n_cls != len(CLASS_NAMES):
+            raise ModelError(
+                f"hazard model {path} must output (N, {len(CLASS_NAMES)}, h, w) class scores, "
+                f"has {out_shape}; {_hint(path)}"
+            )
+        if "classes" in meta and tuple(meta["classes"].split(",")) != CLASS_NAMES:
+            raise ModelError(
+                f"hazard model {path} classes {meta['classes']!r} do not match "
+                f"{','.join(CLASS_NAMES)}; {_hint(path)}"
+            )
+        self.input_name = inputs[0].name
+        self.output_name = outputs[0].name
+        self.metadata = dict(meta)
+        self.long_side_px = int(long_side_px or meta.get("long_side_px", 1024))
+        self.full_resolution = bool(full_resolution)
+        self.safe_logit_bias = float(meta.get("safe_logit_bias", 0.0))
+        self.multiple = int(meta.get("input_multiple", 32))
+        self.last_timings_s: dict = {}
+
+    # ---------------------------------------------------------------- processing
+    def _input_size(self, w: int, h: int) -> tuple[int, int]:
+        if self.full_resolution:
+            return w, h
+        s = self.long_side_px / max(h, w)
+        return max(1, round(w * s)), max(1, round(h * s))
+
+    def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+        """(1, 3, Hp, Wp) float32 network input of an RGB uint8 image and its unpadded size."""
+        h, w = image.shape[:2]
+        iw, ih = self._input_size(w, h)
+        img = image if (iw, ih) == (w, h) else cv2.resize(image, (iw, ih), interpolation=cv2.INTER_AREA)
+        m = self.multiple
+        ph, pw = -ih % m, -iw % m
+        if ph or pw:
+            img = cv2.copyMakeBorder(img, 0, ph, 0, pw, cv2.BORDER_REFLECT_101)
+        x = np.empty((1, 3) + img.shape[:2], np.float32)
+        np.multiply(np.moveaxis(img, 2, 0), np.float32(1.0 / 255.0), out=x[0], casting="unsafe")
+        return x, (iw, ih)
+
+    def postprocess(self, logits: np.ndarray, in_size, out_size, padded_size) -> np.ndarray:
+        """Class map at out_size (w, h) of (C, h', w') logits.
+
+        in_size: (w, h) of the resized image; padded_size: (w, h) of the padded input.
+        """
+        iw, ih = in_size
+        c, lh, lw = logits.shape
+        hwc = np.ascontiguousarray(np.moveaxis(logits, 0, 2))
+        if self.safe_logit_bias:
+            hwc[..., L.SAFE] -= self.safe_logit_bias
+        # Output stride from the padded input: crop the padding, upsample to the net input.
+        stride_y = padded_size[1] / lh
+        stride_x = padded_size[0] / lw
+        crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
+        up = cv2.resize(crop, (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
+                        interpolation=cv2.INTER_LINEAR)[:ih, :iw]
+        cls = np.argmax(up, axis=2).astype(np.uint8)
+        w, h = out_size
+        if (w, h) != (iw, ih):
+            cls = cv2.resize(cls, (w, h), interpolation=cv2.INTER_NEAREST)
+        return cls
+
+    def logits(self, image: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+        """Raw (C, h', w') logits of an RGB image and the unpadded network input size."""
+        x, in_size = self.preprocess(image)
+        return self.session.run([self.output_name], {self.input_name: x})[0][0], in_size
+
+    def detect(self, frame: Frame) -> np.ndarray:
+        """Return the (H, W) uint8 class map (hda.labels ids) at the frame's resolution."""
+        image = np.ascontiguousarray(frame.image)
+        h, w = image.shape[:2]
+        t0 = time.perf_counter()
+        x, in_size = self.preprocess(image)
+        t1 = time.perf_counter()
+        out = self.session.run([self.output_name], {self.input_name: x})[0][0]
+        t2 = time.perf_counter()
+        cls = self.postprocess(out, in_size, (w, h), (x.shape[3], x.shape[2]))
+        t3 = time.perf_counter()
+        self.last_timings_s = {"pre": t1 - t0, "net": t2 - t1, "post": t3 - t2, "total": t3 - t0}
+        return cls
+
+    def boxes(self, class_map: np.ndarray, classes=(L.ROCK, L.CRATER, L.SHADOW)) -> list:
+        """The paper's box view: connected components of the predicted classes."""
+        return class_boxes(class_map, classes)
+
+
+# --------------------------------------------------------------------------- latency
+def _median_ms(fn, warmup=3, runs=15) -> float:
+    for _ in range(warmup):
+        fn()
+    t = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return 1000.0 * statistics.median(t)
+
+
+def bench_network(model_path=None, width: int = 1024, height: int = 768, threads: int = 2,
+                  log=print) -> dict:
+    """Latency of the hazard network vs the paper's architecture, same input, same runtime.
+
+    Times (3 warm-ups, median of 15): the shipped network's onnxruntime run alone and the
+    full `NetworkDetector.detect` (pre/post-processing included) on a width x height
+    frame; then the paper's MobileNetV2 + SSD + FPN-lite (untrained, exported to ONNX the
+    same way, see hda.train.ssd) with its box decoding (in the graph) and NMS (OpenCV).
+    The SSD part needs torch; without it the result says so under ``ssd_skipped``.
+
+    Returns a dict of milliseconds and the ratio ``ssd_over_network``.
+    """
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (height, width, 3), dtype=np.uint8)
+    frame = Frame(img, np.eye(3), np.eye(3), np.zeros(3))
+    det = NetworkDetector(model_path, intra_op_threads=threads, full_resolution=False)
+    x, _ = det.preprocess(img)
+    res = {
+        "width": width,
+        "height": height,
+        "threads": threads,
+        "network_input": [int(x.shape[3]), int(x.shape[2])],
+        "network_ort_ms": _median_ms(lambda: det.session.run(None, {det.input_name: x})),
+        "network_detect_ms": _median_ms(lambda: det.detect(frame)),
+    }
+    try:
+        from hda.train.ssd import bench_ssd
+
+        res.update(bench_ssd(det.long_side_px, width, height, threads))
+        res["ssd_over_network"] = res["ssd_total_ms"] / res["network_detect_ms"]
+    except ImportError as e:
+        res["ssd_skipped"] = str(e)
+    if log:
+        msg = (f"hazard network {width}x{height} (input {res['network_input'][0]}x"
+               f"{res['network_input'][1]}, {threads} threads): ORT {res['network_ort_ms']:.1f} ms, "
+               f"detect {res['network_detect_ms']:.1f} ms")
+        if "ssd_total_ms" in res:
+            msg += (f"; paper MNv2+SSD+FPN-lite: {res['ssd_total_ms']:.1f} ms "
+                    f"(ratio {res['ssd_over_network']:.2f})")
+        else:
+            msg += f"; SSD skipped: {res['ssd_skipped']}"
+        log(msg)
+    return res

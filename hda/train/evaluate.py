@@ -1,0 +1,227 @@
+"""Quality of a hazard detector on a dataset split (no torch needed).
+
+    python -m hda.train.evaluate --data DIR [--model MODEL.onnx] [--split test] [--card DIR]
+
+Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
+- per-class IoU over all pixels of the split (confusion matrix);
+- precision of the pixels predicted safe (how often "safe" is really safe);
+- rock object recall by diameter bin (0.3-0.5 m, 0.5-1 m, > 1 m): a truth rock (from the
+  truth rock list projected into the image, `meta.rocks`, visible and labelled ROCK in the
+  truth image near its centre) is found when a predicted ROCK pixel lies within its
+  projected radius + 2 px of its centre; also with any hazard class (``rock_recall_any``);
+- crater recall (all labelled craters and those over 5 m): a crater is found when at
+  least 10 % of the pixels of a disc of 0.35 x its projected diameter around its centre
+  are predicted CRATER (the crater must have >= 30 % truth CRATER pixels in that disc).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hda import labels as L
+from hda.types import Frame
+
+N = 5
+ROCK_BINS = ((0.3, 0.5), (0.5, 1.0), (1.0, float("inf")))
+
+
+def _disc(shape, u, v, r):
+    h, w = shape
+    r = max(1.0, r)
+    x0, x1 = max(0, int(u - r)), min(w, int(u + r) + 1)
+    y0, y1 = max(0, int(v - r)), min(h, int(v + r) + 1)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    m = (xx - u) ** 2 + (yy - v) ** 2 <= r * r
+    return (slice(y0, y1), slice(x0, x1)), m
+
+
+class _Acc:
+    def __init__(self):
+        self.conf = np.zeros((N, N), np.int64)
+        self.rock = {b: [0, 0, 0] for b in ROCK_BINS}  # found rock class, found any, total
+        self.crater = {"all": [0, 0], "over_5m": [0, 0]}
+        self.times = []
+
+    def add(self, pred, truth, meta):
+        self.conf += np.bincount(
+            truth.astype(np.int64).ravel() * N + pred.ravel(), minlength=N * N
+        ).reshape(N, N)
+        for r in meta.get("rocks", []):
+            if not r["visible"]:
+                continue
+            rad = 0.5 * r["diameter_px"]
+            sl, m = _disc(truth.shape, r["u"], r["v"], rad + 1.0)
+            if not (truth[sl][m] == L.ROCK).any():
+                continue
+            sl2, m2 = _disc(truth.shape, r["u"], r["v"], rad + 2.0)
+            p = pred[sl2][m2]
+            for b in ROCK_BINS:
+                if b[0] <= r["diameter_m"] < b[1]:
+                    self.rock[b][0] += int((p == L.ROCK).any())
+                    self.rock[b][1] += int((p != L.SAFE).any())
+                    self.rock[b][2] += 1
+        for c in meta.get("craters", []):
+            sl, m = _disc(truth.shape, c["u"], c["v"], 0.35 * c["diameter_px"])
+            if m.sum() < 4 or (truth[sl][m] == L.CRATER).mean() < 0.3:
+                continue
+            found = int((pred[sl][m] == L.CRATER).mean() >= 0.1)
+            for k in ("all",) + (("over_5m",) if c["diameter_m"] > 5.0 else ()):
+                self.crater[k][0] += found
+                self.crater[k][1] += 1
+
+    def result(self) -> dict:
+        c = self.conf
+        tp = np.diag(c).astype(float)
+        iou = tp / np.maximum(c.sum(0) + c.sum(1) - tp, 1)
+        safe_prec = tp[L.SAFE] / max(c[:, L.SAFE].sum(), 1)
+        hazard_truth = c[1:, :].sum()
+        out = {
+            "iou": {L.NAMES[i]: float(iou[i]) for i in range(N)},
+            "mean_iou": float(iou.mean()),
+            "safe_precision": float(safe_prec),
+            "safe_recall": float(tp[L.SAFE] / max(c[L.SAFE].sum(), 1)),
+            "hazard_recall_pixels": float(c[1:, 1:].sum() / max(hazard_truth, 1)),
+            "shadow_iou": float(iou[L.SHADOW]),
+            "rock_recall": {},
+            "rock_recall_any_hazard": {},
+            "rock_counts": {},
+            "crater_recall": {k: (v[0] / v[1] if v[1] else None) for k, v in self.crater.items()},
+            "crater_counts": {k: v[1] for k, v in self.crater.items()},
+            "confusion_truth_rows": c.tolist(),
+        }
+        for b, (f, a, n) in self.rock.items():
+            key = f"{b[0]}-{b[1]}m" if np.isfinite(b[1]) else f"over_{b[0]}m"
+            out["rock_recall"][key] = f / n if n else None
+            out["rock_recall_any_hazard"][key] = a / n if n else None
+            out["rock_counts"][key] = n
+        if self.times:
+            out["median_detect_s"] = float(np.median(self.times))
+        return out
+
+
+def evaluate_detectors(items, detectors: dict) -> dict:
+    """Metrics per detector over items (image, labels, meta)."""
+    accs = {k: _Acc() for k in detectors}
+    for img, lab, meta in items:
+        frame = Frame(img, np.array(meta["K"]), np.array(meta["R_WC"]), np.array(meta["r_W_m"]))
+        for k, det in detectors.items():
+            t0 = time.perf_counter()
+            pred = det.detect(frame)
+            accs[k].times.append(time.perf_counter() - t0)
+            accs[k].add(pred, lab, meta)
+    return {k: a.result() for k, a in accs.items()}
+
+
+def load_items(data_dir, split: str):
+    data = Path(data_dir)
+    splits = json.loads((data / "splits.json").read_text())
+    for i in splits[split]["images"]:
+        img = cv2.imread(str(data / "images" / f"{i}.png"))[..., ::-1].copy()
+        lab = cv2.imread(str(data / "labels" / f"{i}.png"), cv2.IMREAD_UNCHANGED)
+        yield img, lab, json.loads((data / "meta" / f"{i}.json").read_text())
+
+
+def evaluate(data_dir, model_path=None, split="test", classical=True) -> dict:
+    """Network (and classical baseline) metrics on a split; adds image and seed counts."""
+    from hda.detectors import ClassicalDetector
+    from hda.network import NetworkDetector
+
+    dets = {"network": NetworkDetector(model_path)}
+    if classical:
+        dets["classical"] = ClassicalDetector()
+    res = evaluate_detectors(load_items(data_dir, split), dets)
+    splits = json.loads((Path(data_dir) / "splits.json").read_text())
+    res["split"] = split
+    res["images"] = len(splits[split]["images"])
+    res["terrain_seeds"] = splits[split]["terrain_seeds"]
+    return res
+
+
+def _fmt(v):
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def write_card(card_dir, model_path, record: dict, metrics: dict) -> Path:
+    """Write MODEL_CARD.md and model_card.json (training record + metrics) to card_dir."""
+    card_dir = Path(card_dir)
+    card_dir.mkdir(parents=True, exist_ok=True)
+    blob = {"model": Path(model_path).name, "training": record, "metrics": metrics}
+    (card_dir / "model_card.json").write_text(json.dumps(blob, indent=1))
+    n, c = metrics["network"], metrics.get("classical")
+    rows = [("IoU " + L.NAMES[i], n["iou"][L.NAMES[i]], c and c["iou"][L.NAMES[i]]) for i in range(N)]
+    rows += [("safe-pixel precision", n["safe_precision"], c and c["safe_precision"]),
+             ("safe-pixel recall", n["safe_recall"], c and c["safe_recall"])]
+    rows += [(f"rock recall {k}", v, c and c["rock_recall"][k]) for k, v in n["rock_recall"].items()]
+    rows += [(f"rock recall (any hazard) {k}", v, c and c["rock_recall_any_hazard"][k])
+             for k, v in n["rock_recall_any_hazard"].items()]
+    rows += [(f"crater recall {k}", v, c and c["crater_recall"][k]) for k, v in n["crater_recall"].items()]
+    table = "\n".join(f"| {a} | {_fmt(b)} | {_fmt(x) if c else 'n/a'} |" for a, b, x in rows)
+    rc = ", ".join(f"{k}: {v}" for k, v in n["rock_counts"].items())
+    cc = ", ".join(f"{k}: {v}" for k, v in n["crater_counts"].items())
+    md = f"""# Hazard network model card (`{Path(model_path).name}`)
+
+Written by `hda.train.evaluate.write_card` (numbers from `model_card.json`).
+
+## Model
+{record.get('architecture', '')}MobileNetV2 (width {record.get('width_multiplier')}, hand-written,
+trained from scratch: no pretrained weights) + FPN-lite top-down decoder (strides 32 to 4,
+{record.get('fpn_channels')} channels, plus a stride-2 lateral), per-pixel logits for the 5
+hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get('params')}
+parameters. Input (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32 (dynamic).
+Input policy: the frame is resized to a 1024 px long side (the paper's policy), like the
+training images (rendered at 1024 x 768). Safe logit bias {record.get('safe_bias_calibration', {}).get('bias')}
+(chosen on the validation split: the smallest bias with safe-pixel precision >= 0.99, or the
+best reachable; stored in the ONNX metadata `safe_logit_bias`).
+
+## Data
+`lander dataset` renders (MuJoCo, 1024 x 768, K scaled from the paper's camera), altitude
+300 to 500 m on the 45 deg line of sight to the ILS, yaw +-15 deg, sun elevation 5 to 60
+deg and any azimuth, rock abundance k 0.02 to 0.2, crater density scale 0.5 to 2, 4
+viewpoints per terrain. Splits by terrain seed (last digit 8 val, 9 test).
+Terrain seeds: {json.dumps(record.get('terrain_seeds'))}. Training images: {record.get('train_images')}.
+
+## Training
+`{record.get('command')}`: {record.get('steps')} steps, batch {record.get('batch')}, random crops
+{record.get('crop')}, AdamW lr {record.get('lr')} (warm-up + cosine over the time budget),
+class-weighted cross-entropy (weights {[round(w, 2) for w in record.get('class_weights', [])]}) +
+0.5 soft Dice over the hazard classes, flips / gain / gamma / blur / noise augmentation,
+torch {record.get('torch_version', '')} CPU, {record.get('threads')} thread(s):
+{record.get('train_s', 0) / 60:.1f} min. Final loss {record.get('final_loss')}. ONNX opset 17,
+onnxruntime vs torch max |diff| {record.get('onnx_max_abs_diff')}.
+
+## Quality on the test split ({metrics['images']} images, terrain seeds {metrics['terrain_seeds']})
+Evaluate: `python -m hda.train.evaluate --data DIR --model {Path(model_path).name}`.
+Object counts: rocks {rc}; craters {cc}.
+
+| metric | network | classical baseline |
+| --- | --- | --- |
+{table}
+
+Targets (issue 6): safe-pixel precision >= 0.99, rock recall over 1 m >= 0.95, crater
+recall over 5 m >= 0.9, better than the classical detector on every class.
+"""
+    (card_dir / "MODEL_CARD.md").write_text(md)
+    return card_dir / "MODEL_CARD.md"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hda.train.evaluate", description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--no-classical", action="store_true")
+    args = ap.parse_args(argv)
+    res = evaluate(args.data, args.model, args.split, not args.no_classical)
+    print(json.dumps({k: v for k, v in res.items()}, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,338 @@
+"""Train the hazard network on a `lander dataset` folder, export it to ONNX, check it.
+
+    python -m hda.train.train --data DIR --out MODEL.onnx [--minutes M] [--steps N]
+
+(also `lander train`). CPU training on random crops with class-weighted cross-entropy
+plus a soft Dice term over the hazard classes (hazards are rare), AdamW with a warm-up
+and a cosine decay over the time (or step) budget. After training: export (opset 17,
+dynamic H/W), compare onnxruntime with torch, choose the safe-logit bias on the
+validation split (the smallest bias whose safe-pixel precision reaches the target),
+store it in the model's metadata, evaluate on the test split and write the model card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hda import labels as L
+from hda.train import require_torch
+
+N_CLASSES = 5
+SAFE_PRECISION_TARGET = 0.99
+
+
+def load_split(data_dir, split: str):
+    """Images (N, H, W, 3) uint8 RGB, labels (N, H, W) uint8 and metas of a split."""
+    data = Path(data_dir)
+    splits = json.loads((data / "splits.json").read_text())
+    ids = splits[split]["images"]
+    imgs, labs, metas = [], [], []
+    for i in ids:
+        imgs.append(cv2.imread(str(data / "images" / f"{i}.png"))[..., ::-1].copy())
+        labs.append(cv2.imread(str(data / "labels" / f"{i}.png"), cv2.IMREAD_UNCHANGED))
+        metas.append(json.loads((data / "meta" / f"{i}.json").read_text()))
+    return imgs, labs, metas
+
+
+def class_weights(labels, power=0.5, max_w=10.0) -> np.ndarray:
+    """(freq_median / freq) ** power, clipped: rare hazard classes weigh more."""
+    counts = np.zeros(N_CLASSES)
+    for lab in labels:
+        counts += np.bincount(lab.ravel(), minlength=N_CLASSES)[:N_CLASSES]
+    freq = np.maximum(counts / counts.sum(), 1e-6)
+    w = (np.median(freq) / freq) ** power
+    return np.clip(w / w.min(), 1.0, max_w)
+
+
+class CropSampler:
+    """Random crops with photometric augmentation (gain, gamma, blur, noise) and flips."""
+
+    def __init__(self, imgs, labs, crop=(256, 256), seed=0):
+        self.imgs, self.labs = imgs, labs
+        self.ch, self.cw = crop[1], crop[0]
+        self.rng = np.random.default_rng(seed)
+
+    def sample(self, batch: int):
+        r = self.rng
+        xs = np.empty((batch, 3, self.ch, self.cw), np.float32)
+        ys = np.empty((batch, self.ch, self.cw), np.int64)
+        for b in range(batch):
+            k = int(r.integers(len(self.imgs)))
+            img, lab = self.imgs[k], self.labs[k]
+            h, w = lab.shape
+            y0, x0 = int(r.integers(h - self.ch + 1)), int(r.integers(w - self.cw + 1))
+            im = img[y0 : y0 + self.ch, x0 : x0 + self.cw].astype(np.float32) / 255.0
+            lb = lab[y0 : y0 + self.ch, x0 : x0 + self.cw]
+            if r.random() < 0.5:
+                im, lb = im[:, ::-1], lb[:, ::-1]
+            if r.random() < 0.3:
+                s = float(r.uniform(0.3, 1.0))
+                im = cv2.GaussianBlur(np.ascontiguousarray(im), (0, 0), s)
+            im = np.clip(im, 0, 1) ** float(r.uniform(0.8, 1.25)) * float(r.uniform(0.7, 1.3))
+            im = im + r.normal(0, float(r.uniform(0, 0.02)), im.shape).astype(np.float32)
+            xs[b] = np.clip(im, 0, 1).transpose(2, 0, 1)
+            ys[b] = lb
+        return xs, ys
+
+
+def make_loss(torch, weights):
+    F = torch.nn.functional
+    w = torch.tensor(weights, dtype=torch.float32)
+
+    def loss_fn(logits, target):
+        # Logits are at stride 2: downsample the target by nearest (take every 2nd pixel).
+        s = target.shape[-1] // logits.shape[-1]
+        t = target[:, s // 2 :: s, s // 2 :: s] if s > 1 else target
+        ce = F.cross_entropy(logits, t, weight=w)
+        p = logits.softmax(1)
+        oh = F.one_hot(t, N_CLASSES).permute(0, 3, 1, 2).float()
+        inter = (p * oh).sum((0, 2, 3))
+        den = p.sum((0, 2, 3)) + oh.sum((0, 2, 3))
+        dice = 1 - (2 * inter + 1) / (den + 1)
+        return ce + 0.5 * dice[1:].mean()
+
+    return loss_fn
+
+
+def export_onnx(torch, model, path, metadata: dict, opset=17) -> float:
+    """Export with dynamic H/W (dynamo=False), add metadata, return max |ORT - torch|."""
+    import onnx
+
+    model.eval()
+    x = torch.rand(1, 3, 256, 320)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.onnx.export(
+        model, (x,), str(tmp), input_names=["image"], output_names=["logits"],
+        dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "logits": {0: "n", 2: "h2", 3: "w2"}},
+        opset_version=opset, dynamo=False,
+    )
+    m = onnx.load(str(tmp))
+    for k, v in metadata.items():
+        p = m.metadata_props.add()
+        p.key, p.value = str(k), str(v)
+    onnx.save(m, str(tmp))
+    from hda.network import make_session
+
+    sess = make_session(tmp, 2)
+    err = 0.0
+    for shape in ((1, 3, 256, 320), (1, 3, 768, 1024)):
+        xi = torch.rand(*shape)
+        with torch.no_grad():
+            ref = model(xi).numpy()
+        got = sess.run(None, {"image": xi.numpy()})[0]
+        err = max(err, float(np.abs(got - ref).max()))
+    if err > 1e-3:
+        raise RuntimeError(f"ONNX export does not match torch (max abs diff {err:.2e})")
+    tmp.replace(path)
+    return err
+
+
+def choose_safe_bias(model_path, data_dir, split="val", target=SAFE_PRECISION_TARGET) -> dict:
+    """Smallest safe-logit bias whose safe-pixel precision on the split reaches target."""
+    from hda.network import NetworkDetector
+
+    det = NetworkDetector(model_path)
+    imgs, labs, _ = load_split(data_dir, split)
+    biases = np.arange(0.0, 8.01, 0.25)
+    tp = np.zeros(len(biases))
+    pp = np.zeros(len(biases))
+    haz_px = np.zeros(len(biases))
+    for img, lab in zip(imgs, labs):
+        h, w = lab.shape
+        logits, in_size = det.logits(img)
+        x, _ = det.preprocess(img)
+        for j, b in enumerate(biases):
+            det.safe_logit_bias = float(b)
+            cls = det.postprocess(logits, in_size, (w, h), (x.shape[3], x.shape[2]))
+            safe = cls == L.SAFE
+            pp[j] += safe.sum()
+            tp[j] += (safe & (lab == L.SAFE)).sum()
+            haz_px[j] += (~safe).sum()
+    prec = tp / np.maximum(pp, 1)
+    ok = np.flatnonzero(prec >= target)
+    j = int(ok[0]) if ok.size else int(np.argmax(prec))
+    total = sum(lab.size for lab in labs)
+    return {
+        "split": split,
+        "bias": float(biases[j]),
+        "safe_precision": float(prec[j]),
+        "safe_fraction": float(pp[j] / total),
+        "reached_target": bool(ok.size),
+        "curve": [[float(b), float(p), float(q / total)] for b, p, q in zip(biases, prec, pp)],
+    }
+
+
+def set_metadata(path, updates: dict) -> None:
+    import onnx
+
+    m = onnx.load(str(path))
+    props = {p.key: p.value for p in m.metadata_props}
+    props.update({k: str(v) for k, v in updates.items()})
+    del m.metadata_props[:]
+    for k, v in props.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, v
+    tmp = Path(path).with_name(f".{Path(path).name}.tmp")
+    onnx.save(m, str(tmp))
+    tmp.replace(path)
+
+
+def train(
+    data_dir,
+    out_path,
+    steps: int | None = None,
+    minutes: float | None = 30.0,
+    batch: int = 8,
+    crop=(256, 256),
+    lr: float = 2e-3,
+    width: float = 0.5,
+    fpn_ch: int = 64,
+    threads: int = 1,
+    seed: int = 0,
+    card_dir=None,
+    command: str = "",
+    log=print,
+) -> dict:
+    """Train, export, calibrate, evaluate; returns the training record (also in the card)."""
+    torch = require_torch()
+    torch.set_num_threads(int(threads))
+    torch.manual_seed(seed)
+    from hda.train.model import HazardNet
+
+    imgs, labs, metas = load_split(data_dir, "train")
+    if not imgs:
+        raise ValueError(f"{data_dir}: no training images (splits.json 'train' is empty)")
+    weights = class_weights(labs)
+    log(f"train images {len(imgs)}, class weights {np.round(weights, 2).tolist()}")
+    sampler = CropSampler(imgs, labs, crop, seed)
+    model = HazardNet(N_CLASSES, width, fpn_ch)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    loss_fn = make_loss(torch, weights)
+    budget_s = minutes * 60.0 if minutes else None
+    t0 = time.perf_counter()
+    step, losses = 0, []
+    warm = 50
+    while True:
+        el = time.perf_counter() - t0
+        frac = max(step / steps if steps else 0.0, el / budget_s if budget_s else 0.0)
+        if frac >= 1.0:
+            break
+        f = min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        for g in opt.param_groups:
+            g["lr"] = lr * max(f, 0.02)
+        model.train()
+        x, y = sampler.sample(batch)
+        loss = loss_fn(model(torch.from_numpy(x)), torch.from_numpy(y))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        step += 1
+        if step % 50 == 0 or step == 1:
+            log(f"step {step} loss {np.mean(losses[-50:]):.4f} lr {opt.param_groups[0]['lr']:.2e} "
+                f"{time.perf_counter() - t0:.0f} s")
+    train_s = time.perf_counter() - t0
+    n_seeds = {s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
+               for s in ("train", "val", "test")}
+    meta = {
+        "classes": ",".join(L.NAMES[i] for i in range(N_CLASSES)),
+        "long_side_px": 1024,
+        "output_stride": 2,
+        "input_multiple": 32,
+        "architecture": f"MobileNetV2 w{width} + FPN-lite (ch {fpn_ch}) segmentation, stride 2",
+        "safe_logit_bias": 0.0,
+        "input": "image (N,3,H,W) float32 RGB in [0,1]",
+    }
+    err = export_onnx(torch, model, out_path, meta)
+    log(f"exported {out_path} ({Path(out_path).stat().st_size / 1e6:.2f} MB), ORT vs torch max diff {err:.2e}")
+    record = {
+        "data": str(data_dir),
+        "terrain_seeds": n_seeds,
+        "train_images": len(imgs),
+        "steps": step,
+        "batch": batch,
+        "crop": list(crop),
+        "lr": lr,
+        "width_multiplier": width,
+        "fpn_channels": fpn_ch,
+        "threads": threads,
+        "train_s": train_s,
+        "final_loss": float(np.mean(losses[-50:])) if losses else None,
+        "class_weights": weights.tolist(),
+        "params": int(sum(p.numel() for p in model.parameters())),
+        "onnx_max_abs_diff": err,
+        "torch_version": torch.__version__,
+        "command": command,
+    }
+    splits = json.loads((Path(data_dir) / "splits.json").read_text())
+    if splits["val"]["images"]:
+        cal = choose_safe_bias(out_path, data_dir, "val")
+        set_metadata(out_path, {"safe_logit_bias": cal["bias"]})
+        record["safe_bias_calibration"] = {k: v for k, v in cal.items() if k != "curve"}
+        log(f"safe logit bias {cal['bias']} (val safe precision {cal['safe_precision']:.4f})")
+    torch.save(model.state_dict(), Path(out_path).with_suffix(".pt"))
+    if splits["test"]["images"] and card_dir is not None:
+        from hda.train.evaluate import evaluate, write_card
+
+        metrics = evaluate(data_dir, out_path, "test")
+        write_card(card_dir, out_path, record, metrics)
+        record["metrics"] = metrics
+    return record
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="lander train", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    return run(args)
+
+
+def add_arguments(ap) -> None:
+    ap.add_argument("--data", required=True, help="dataset folder written by `lander dataset`")
+    ap.add_argument("--out", required=True, help="ONNX model to write")
+    ap.add_argument("--steps", type=int, default=None, help="stop after this many steps")
+    ap.add_argument("--minutes", type=float, default=None,
+                    help="stop after this much training time (default 30 when --steps is absent)")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--crop", type=int, nargs=2, default=(256, 256), metavar=("W", "H"))
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--card", default=None,
+                    help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)")
+    ap.add_argument("--evaluate", action="store_true",
+                    help="only evaluate --out on the test split of --data (no training)")
+
+
+def run(args) -> int:
+    data = Path(args.data)
+    if not (data / "splits.json").is_file():
+        print(f"error: {data}: no splits.json (make one with `lander dataset --out {data} -n N`)",
+              file=sys.stderr)
+        return 2
+    if args.evaluate:
+        from hda.train.evaluate import evaluate
+
+        print(json.dumps(evaluate(data, args.out, "test"), indent=1))
+        return 0
+    minutes = args.minutes if (args.minutes or args.steps) else 30.0
+    cmd = "lander train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+    rec = train(data, args.out, args.steps, minutes, args.batch, tuple(args.crop), args.lr,
+                args.width, 64, args.threads, args.seed, args.card, cmd)
+    print(f"trained {rec['steps']} steps in {rec['train_s']:.0f} s -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
