@@ -435,7 +435,7 @@ def _validation_error(e: ValidationError, file: str, lines: dict, sources: dict)
     err = e.errors()[0]
     loc = tuple(x for x in err["loc"] if not (isinstance(x, str) and x.startswith("function-")))
     key = ".".join(str(x) for x in loc)
-    msg = err["msg"]
+    msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         msg = "unknown key"
     for n in range(len(loc), 0, -1):

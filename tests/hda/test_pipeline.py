@@ -24,7 +24,8 @@ def test_sites_are_ranked_valid_and_off_rocks(approach, terrain, finder):
     J = [s.cost_J for s in res.sites]
     assert J == sorted(J)
     for s in res.sites:
-        assert s.slope_deg <= 10 and s.roughness_m <= 0.3 and 2 * s.radius_m >= 10.0
+        # The default roughness measure is the RMS plane residual (HdaConfig docstring).
+        assert s.slope_deg <= 10 and s.roughness_rms_m <= 0.3 and 2 * s.radius_m >= 10.0
         assert s.cost_J == pytest.approx(sum(s.cost_terms.values()))
         # The site centre is on the true surface, and no rock is within the VFDE radius.
         z = terrain.height_at(s.centre_W[0], s.centre_W[1])
