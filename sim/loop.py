@@ -122,8 +122,10 @@ def fly(
             shots.pop(0)
             index = res.frames_taken
             res.frames_taken += 1
-            if index in dropped or camera is None:
+            if index in dropped:
                 res.events.append({"t_s": t, "event": "frame_dropped", "frame": index})
+                continue
+            if camera is None:  # nobody needs the pixels (blind or oracle selector, no recording)
                 continue
             t0 = time.perf_counter()
             rendered = camera.render(physics.data, t)

@@ -28,6 +28,8 @@ SITES, SFM_POINTS = "world/sites", "world/sfm/points"
 HDA_MASK, HDA_QUADTREE, HDA_DETECTIONS = "hda/mask", "hda/quadtree", "hda/detections"
 PLOTS = ("altitude", "speed", "fuel", "throttle", "tilt")
 _TERRAIN_MESH_POSTING_M = 1.0  # decimated for the 3D view
+_ROCK_LOG_MIN_D_M = 0.3
+_ROCK_LOG_MAX = 5000
 
 
 def blueprint() -> rrb.Blueprint:
@@ -97,16 +99,11 @@ class Recorder:
         verts, tris, colors = terrain_mesh(built.terrain)
         rec.log(TERRAIN, rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=colors), static=True)
         t = built.terrain
-        geom = np.asarray(t.rock_is_geom, bool) if len(t.rocks) else np.zeros(0, bool)
-        if geom.any():
-            xy = t.rock_xy_m[geom]
-            z = np.array([t.rocks[i].z_base_m for i in np.flatnonzero(geom)])
-            half = np.stack([t.rock_d_m[geom] / 2, t.rock_d_m[geom] / 2, t.rock_h_m[geom]], axis=1)
-            rec.log(
-                ROCKS,
-                rr.Ellipsoids3D(centers=np.column_stack([xy, z]), half_sizes=half, colors=[(120, 110, 100)], fill_mode="solid"),
-                static=True,
-            )
+        # The rocks that matter to a lander (D >= 0.3 m; the largest few thousand).
+        big = np.flatnonzero(t.rock_d_m >= _ROCK_LOG_MIN_D_M)[:_ROCK_LOG_MAX]
+        centres = np.column_stack([t.rock_xy_m[big], t.rock_z_base_m[big]])
+        half = np.column_stack([t.rock_d_m[big] / 2, t.rock_d_m[big] / 2, t.rock_h_m[big]])
+        rec.log(ROCKS, rr.Ellipsoids3D(centers=centres, half_sizes=half, colors=[(120, 110, 100)], fill_mode="solid"), static=True)
         w = built.spec.camera.width_px
         h = built.spec.camera.height_px
         rec.log(CAMERA, rr.Transform3D(translation=r_BC_m, mat3x3=R_BC), static=True)
@@ -152,6 +149,10 @@ class Recorder:
             free = np.array([bool(c[4]) for c in d.quadtree_cells])
             colors = np.where(free[:, None], [[0, 200, 0]], [[200, 0, 0]])
             rec.log(HDA_QUADTREE, rr.Boxes2D(mins=cells[:, :2], sizes=cells[:, 2:4], colors=colors))
+        elif d.candidates:
+            # Another site finder: its candidate regions take the quadtree's place.
+            boxes = np.array([c.box_px for c in d.candidates], float)
+            rec.log(HDA_QUADTREE, rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:4], colors=[(0, 200, 0)]))
         if d.class_map is not None:
             boxes = component_boxes(d.class_map)
             if len(boxes):
@@ -246,3 +247,68 @@ def replay(path: Path, web: bool = False, port: int = 9090) -> int:
     else:
         cmd = [sys.executable, "-m", "rerun", str(path)]
     return subprocess.call(cmd)
+
+
+REQUIRED_ENTITIES = (
+    TERRAIN,
+    ROCKS,
+    LANDER,
+    CAMERA,
+    f"{CAMERA}/rgb",
+    f"{CAMERA}/depth",
+    f"{CAMERA}/labels",
+    TRAJ_ACTUAL,
+    TRAJ_PLAN,
+    SITES,
+    *(f"plots/{p}" for p in PLOTS),
+)
+HDA_ENTITIES = (SFM_POINTS, HDA_MASK, HDA_QUADTREE, HDA_DETECTIONS)
+
+
+def read_entities(path: Path) -> dict[str, dict]:
+    """What a recording holds per entity path, read back with rerun's own reader.
+
+    Returns ``{path: {"components": set, "timelines": set, "rows": int}}`` with paths
+    without the leading slash.
+    """
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    for chunk in RrdReader(str(path)).stream():
+        e = out.setdefault(chunk.entity_path.lstrip("/"), {"components": set(), "timelines": set(), "rows": 0})
+        e["components"].update(chunk.to_record_batch().schema.names)
+        e["timelines"].update(chunk.timeline_names)
+        e["rows"] += chunk.num_rows
+    return out
+
+
+def check_recording(path: Path, hda: bool = False) -> list[str]:
+    """Problems with a run's recording (empty when it has every contracted entity).
+
+    Time-varying entities must hold data on the ``sim_time`` timeline.
+    """
+    ents = read_entities(path)
+    problems = []
+    static = {TERRAIN, ROCKS, CAMERA}
+    for name in REQUIRED_ENTITIES + (HDA_ENTITIES if hda else ()):
+        e = ents.get(name)
+        if e is None or e["rows"] == 0:
+            problems.append(f"{name}: missing")
+        elif name not in static and "sim_time" not in e["timelines"]:
+            problems.append(f"{name}: no data on sim_time")
+    cam = ents.get(CAMERA, {"components": set()})
+    if "Pinhole:resolution" not in cam["components"]:
+        problems.append(f"{CAMERA}: no Pinhole")
+    return problems
+
+
+def pinhole_resolution(path: Path) -> tuple[int, int] | None:
+    """(width, height) of the camera's Pinhole in a recording, or None."""
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(str(path)).stream().filter(content=f"/{CAMERA}"):
+        rb = chunk.to_record_batch()
+        if "Pinhole:resolution" in rb.schema.names:
+            w, h = rb.column("Pinhole:resolution").to_pylist()[0][0]
+            return int(w), int(h)
+    return None

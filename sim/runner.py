@@ -34,8 +34,9 @@ from sim.selectors import make_selector
 from sim.world import lander_inertia_kgm2
 
 SCHEMA_VERSION = 1
-# Keys whose values come from the wall clock (excluded from determinism comparisons).
-WALL_CLOCK_KEYS = ("wall_s", "wall_timings_s", "max_solve_s", "compute_s")
+# Keys whose values come from the wall clock (excluded from determinism comparisons);
+# ``latency_s`` is one when the scenario lets the selector's wall time set it.
+WALL_CLOCK_KEYS = ("wall_s", "wall_timings_s", "max_solve_s", "compute_s", "latency_s")
 
 
 def vehicle_params(spec: ScenarioSpec) -> VehicleParams:

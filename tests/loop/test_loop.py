@@ -1,0 +1,102 @@
+"""The closed loop end to end: landings judged by physics and truth, recordings, faults."""
+
+import json
+
+import pytest
+
+from sim import runner
+from sim.cli import main
+from sim.recording import check_recording, pinhole_resolution
+from tests.loop.conftest import SMALL_CAMERA, fly, strip_wall_clock
+
+
+def test_benign_blind_landing_succeeds(benign_recorded):
+    s, _ = benign_recorded
+    assert s["success"], s["failure_modes"]
+    td = s["touchdown"]
+    assert td["tilt_deg"] < 5.0
+    assert td["vertical_speed_mps"] <= 1.5
+    assert s["site"]["miss_distance_m"] <= 2.0
+    assert td["pads_touching"] and not td["other_parts_touched"]
+
+
+def test_recording_holds_the_contracted_entities(benign_recorded):
+    s, out = benign_recorded
+    rrd = out / "run.rrd"
+    assert rrd.is_file() and not (out / "run.rrd.partial").exists()
+    assert check_recording(rrd) == []
+    assert pinhole_resolution(rrd) == (320, 240)
+    assert json.loads((out / "summary.json").read_text())["success"] == s["success"]
+
+
+def test_same_seed_same_summary_different_seed_differs(benign_recorded):
+    recorded, _ = benign_recorded
+    a = fly("scenarios/benign.yaml", *SMALL_CAMERA)
+    b = fly("scenarios/benign.yaml", *SMALL_CAMERA)
+    assert json.dumps(strip_wall_clock(a)) == json.dumps(strip_wall_clock(b))
+    # Recording renders frames but never changes the flight.
+    assert a["touchdown"] == recorded["touchdown"]
+    other = fly("scenarios/benign.yaml", *SMALL_CAMERA, "seed=2")
+    assert other["touchdown"] != a["touchdown"]
+
+
+def test_landing_on_a_big_rock_fails_from_contacts_and_truth():
+    s = fly(
+        "scenarios/benign.yaml",
+        *SMALL_CAMERA,
+        "terrain.placed_rocks=[{x_m: 0.0, y_m: 0.0, diameter_m: 1.5}]",
+    )
+    assert not s["success"]
+    assert "hazard_under_footprint" in s["failure_modes"]
+    assert s["touchdown"]["max_hazard_height_m"] > 0.3
+
+
+def test_faults_run_to_the_end_and_are_recorded(tmp_path):
+    s = fly(
+        "scenarios/benign.yaml",
+        *SMALL_CAMERA,
+        "faults.thrust_scale=0.9",
+        "faults.drop_frames=[1]",
+        "faults.nav_bias_step={t_s: 20.0, delta_m: [1.0, 0.0, 0.0]}",
+        out=tmp_path,
+    )
+    assert s["touchdown"] is not None and "sim_error" not in s["failure_modes"]
+    assert s["faults"]["thrust_scale"] == 0.9 and s["faults"]["nav_bias_step_applied"]
+    assert s["hda"]["frames"] == {"taken": 3, "delivered": 2}
+    assert any(e["event"] == "frame_dropped" and e["frame"] == 1 for e in s["events"])
+    # Navigation believed 1 m too far downrange: the lander lands about 1 m short.
+    assert 0.5 < s["site"]["miss_distance_m"] < 1.5
+
+
+def test_selection_later_than_the_budget_keeps_the_ils():
+    s = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=oracle", "faults.hda_extra_latency_s=12")
+    assert s["hda"]["within_budget"] is False
+    assert any(e["event"] == "selection_late" and e["kept"] == "ils" for e in s["events"])
+    assert s["site"]["flown_to"] == "ils"
+
+
+def test_internal_error_exits_1_with_a_sim_error_summary(tmp_path, monkeypatch, capsys):
+    def boom(*a, **k):
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(runner, "fly", boom)
+    out = tmp_path / "run"
+    code = main(["run", "scenarios/benign.yaml", "--out", str(out), *sum((["--set", o] for o in SMALL_CAMERA), [])])
+    assert code == 1
+    assert "internal error" in capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["failure_modes"] == ["sim_error"] and "injected" in s["traceback"]
+    assert not list(out.glob("*.partial"))
+
+
+def test_oracle_diverts_off_the_boulder_on_hazardous():
+    s = fly("scenarios/hazardous.yaml", *SMALL_CAMERA, "hda.selector=oracle")
+    assert s["site"]["truly_safe"] and s["site"]["distance_from_ils_m"] > 1.0
+    assert s["success"], s["failure_modes"]
+
+
+@pytest.mark.slow
+def test_oracle_lands_safely_on_hazardous_for_9_of_10_seeds():
+    ok = [fly("scenarios/hazardous.yaml", *SMALL_CAMERA, "hda.selector=oracle", f"seed={k}")["success"] for k in range(10)]
+    print(f"oracle on hazardous.yaml: {sum(ok)}/10 landed")
+    assert sum(ok) >= 9
