@@ -77,9 +77,11 @@ def bench_hda(args) -> int:
     from hda.bench import format_table
     from hda.config import HdaConfig
 
+    from sim.window import render_imaging_window
+
     n_runs = args.repeats or 100
     spec = _spec(args)
-    frames = rendered_window(spec)
+    frames, _ = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
     for finder in ("quadtree", "distance"):
         cfg = HdaConfig(detector="labels", site_finder=finder)
@@ -96,43 +98,6 @@ def bench_hda(args) -> int:
     except Exception as e:  # noqa: BLE001 - a bench reports what it could not measure
         print(f"network bench skipped: {e}")
     return 0
-
-
-def rendered_window(spec):
-    """The imaging window's frames of a scenario (truth labels, navigation poses)."""
-    from guidance.attitude import AttitudeController
-    from hda.types import Frame
-    from sim.build import build
-    from sim.camera import Camera
-    from sim.labels import TruthLabeller
-    from sim.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
-    from sim.navigation import Navigation
-    from sim.physics import Physics
-    from sim.runner import vehicle_params
-
-    built = build(spec)
-    physics = Physics(built.world)
-    nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
-    cam = Camera(built.world)
-    lab = TruthLabeller(built.terrain, spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg, spec.success.max_slope_deg, spec.lighting.shadows)
-    R_BC, r_BC = camera_mount(physics, cam)
-    att = AttitudeController(vehicle_params(spec))
-    frames = []
-    shots = frame_times_s(spec)
-    substeps = max(1, round(1.0 / (spec.guidance.control_hz * physics.model.opt.timestep)))
-    while shots:
-        n = nav.estimate(physics)
-        if physics.time_s >= shots[0] - 1e-9:
-            shots.pop(0)
-            f = cam.render(physics.data, physics.time_s)
-            pose = nav_camera_pose(n, R_BC, r_BC)
-            frames.append(Frame(f.rgb, f.K, pose.R_WC, pose.r_W, f.t_s, lab.label(f, built.world.rock_geom_to_rock)))
-            continue
-        cmd = imaging_hold(n, att, 1.62)
-        for _ in range(substeps):
-            physics.step(cmd.thrust_N, cmd.torque_B_Nm)
-    cam.close()
-    return frames
 
 
 def bench_loop(args) -> int:

@@ -1,0 +1,57 @@
+"""The imaging window alone: the frames the HDA would get, without flying to touchdown.
+
+For HDA studies and tests that need rendered frames with navigation poses and truth but
+not the rest of the flight (`lander bench hda`, the SfM-against-truth tests).
+"""
+
+from __future__ import annotations
+
+from guidance.attitude import AttitudeController
+from hda.types import Frame
+from sim.build import Built, build
+from sim.camera import Camera
+from sim.labels import TruthLabeller
+from sim.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
+from sim.navigation import Navigation
+from sim.physics import Physics
+from sim.runner import vehicle_params
+from sim.scenario import ScenarioSpec
+
+
+def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:
+    """The imaging window's frames of a scenario, flown open loop as the closed loop would.
+
+    Returns the HDA frames (RGB, K, navigation pose, truth labels) and the built world,
+    whose terrain is the truth to compare the HDA's products with.
+    """
+    built = build(spec)
+    physics = Physics(built.world)
+    nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
+    cam = Camera(built.world)
+    lab = TruthLabeller(
+        built.terrain,
+        spec.lighting.sun_elevation_deg,
+        spec.lighting.sun_azimuth_deg,
+        spec.success.max_slope_deg,
+        spec.lighting.shadows,
+    )
+    R_BC, r_BC = camera_mount(physics, cam)
+    att = AttitudeController(vehicle_params(spec))
+    frames = []
+    shots = frame_times_s(spec)
+    substeps = max(1, round(1.0 / (spec.guidance.control_hz * physics.model.opt.timestep)))
+    while shots:
+        n = nav.estimate(physics)
+        if physics.time_s >= shots[0] - 1e-9:
+            shots.pop(0)
+            f = cam.render(physics.data, physics.time_s)
+            pose = nav_camera_pose(n, R_BC, r_BC)
+            frames.append(Frame(f.rgb, f.K, pose.R_WC, pose.r_W, f.t_s, lab.label(f, built.world.rock_geom_to_rock)))
+            continue
+        cmd = imaging_hold(n, att, att.vehicle.gravity_mps2)
+        for _ in range(substeps):
+            physics.step(cmd.thrust_N, cmd.torque_B_Nm)
+    cam.close()
+    return frames, built
+
+

@@ -1,0 +1,88 @@
+"""The HDA pipeline on rendered frames against the terrain's truth, and in the loop."""
+
+import numpy as np
+import pytest
+
+from hda.config import HdaConfig
+from hda.pipeline import HdaPipeline
+from sim.recording import check_recording
+from sim.scenario import load_scenario
+from sim.window import render_imaging_window
+from tests.loop.conftest import fly
+
+
+@pytest.fixture(scope="module")
+def nominal_window():
+    return render_imaging_window(load_scenario("scenarios/nominal.yaml"))
+
+
+@pytest.fixture(scope="module")
+def nominal_result(nominal_window):
+    frames, _ = nominal_window
+    return HdaPipeline(HdaConfig(detector="labels", site_finder="distance")).run(frames)
+
+
+def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
+    _, built = nominal_window
+    P = nominal_result.diagnostics.points_W
+    assert len(P) > 500
+    err = np.abs(P[:, 2] - built.terrain.top_elevation(P[:, 0], P[:, 1]))
+    rng = np.hypot(P[:, 0], P[:, 1])
+    print(f"\nSfM on nominal.yaml: {len(P)} points, median {np.median(err):.2f} m, p95 {np.percentile(err, 95):.2f} m")
+    for lo, hi in ((0, 20), (20, 50), (50, 100), (100, 300)):
+        m = (rng >= lo) & (rng < hi)
+        if m.any():
+            print(f"  {lo:>3}-{hi:<3} m from the ILS: n={m.sum():5d} median {np.median(err[m]):.2f} m p95 {np.percentile(err[m], 95):.2f} m")
+    assert np.median(err) <= 0.5
+
+
+def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
+    _, built = nominal_window
+    sites = nominal_result.sites[:3]
+    assert sites, nominal_result.reason
+    for s in sites:
+        truth = built.terrain.footprint(s.centre_W[0], s.centre_W[1], radius_m=5.0)
+        assert abs(s.slope_deg - truth.slope_deg) <= 2.0, (s.centre_W, s.slope_deg, truth.slope_deg)
+
+
+def _top_site_truly_safe(seed: int, detector: str) -> bool:
+    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
+    frames, built = render_imaging_window(spec)
+    res = HdaPipeline(HdaConfig(detector=detector, site_finder=spec.hda.site_finder)).run(frames)
+    if not res.sites:
+        return False
+    c = res.sites[0].centre_W
+    return bool(built.terrain.footprint(c[0], c[1], radius_m=5.0).is_safe())
+
+
+def test_labels_top_site_on_hazardous_is_truly_safe():
+    assert _top_site_truly_safe(1, "labels")
+
+
+@pytest.mark.slow
+def test_labels_top_site_truly_safe_for_19_of_20_seeds():
+    labels = [_top_site_truly_safe(k, "labels") for k in range(20)]
+    classical = [_top_site_truly_safe(k, "classical") for k in range(20)]
+    print(f"\ntop site truly safe on hazardous.yaml: labels {sum(labels)}/20, classical {sum(classical)}/20")
+    assert sum(labels) >= 19
+
+
+def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
+    s = fly("scenarios/hazardous.yaml", "hda.detector=labels", out=tmp_path)
+    assert s["site"]["flown_to"] == "site" and s["hda"]["sites"]
+    assert s["success"], s["failure_modes"]
+    assert check_recording(tmp_path / "run.rrd", hda=True) == []
+
+
+@pytest.mark.slow
+def test_hda_lands_on_hazardous_for_9_of_10_seeds():
+    ok = [fly("scenarios/hazardous.yaml", "hda.detector=labels", f"seed={k}")["success"] for k in range(10)]
+    print(f"\nHDA (labels) on hazardous.yaml: {sum(ok)}/10 landed")
+    assert sum(ok) >= 9
+
+
+def test_no_frames_gives_a_reason_and_the_loop_keeps_the_ils():
+    s = fly("scenarios/benign.yaml", "hda.selector=hda", "faults.drop_frames=[0, 1, 2]", "camera.width_px=320", "camera.height_px=240")
+    assert s["hda"]["frames"]["delivered"] == 0 and s["hda"]["reason"]
+    assert s["site"]["flown_to"] == "ils" and "no_safe_site" in s["failure_modes"]
+    assert any(e["event"] == "no_site" for e in s["events"])
