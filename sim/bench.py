@@ -84,8 +84,10 @@ def bench_hda(args) -> int:
     frames, _ = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
     for finder in ("quadtree", "distance"):
-        cfg = HdaConfig(detector="labels", site_finder=finder)
-        print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
+        for n_features in (HdaConfig().n_orb_features, spec.hda.sfm_features):
+            cfg = HdaConfig(detector="labels", site_finder=finder, n_orb_features=n_features)
+            print(f"-- site finder {finder}, {n_features} ORB features")
+            print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
     try:
         from hda.network import bench_network, default_model_path
     except ImportError:

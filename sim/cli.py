@@ -99,7 +99,14 @@ def cmd_mc(args) -> int:
 def cmd_dataset(args) -> int:
     from sim.dataset import generate
 
-    splits = generate(Path(args.out), args.n, args.scenario, args.views_per_world, args.base_seed)
+    splits = generate(
+        Path(args.out),
+        args.n,
+        args.scenario,
+        args.views_per_world,
+        args.base_seed,
+        size=tuple(args.size),
+    )
     counts = ", ".join(f"{k} {len(v['images'])}" for k, v in splits.items())
     print(f"wrote {args.out}: {counts} images")
     return EXIT_OK
@@ -153,6 +160,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default=None, help="base scenario (default: embedded defaults)")
     s.add_argument("--views-per-world", type=int, default=4, help="viewpoints per terrain")
     s.add_argument("--base-seed", type=int, default=1000, help="first terrain seed")
+    s.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=(1024, 768),
+        metavar=("W", "H"),
+        help="image size (intrinsics scale with it)",
+    )
     s.set_defaults(func=cmd_dataset)
 
     s = sub.add_parser("train", help="train the hazard network and export it to ONNX")

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.network import class_boxes
 
 IMAGE_W, IMAGE_H = 1024, 768
 CATEGORIES = [{"id": L.ROCK, "name": "rock"}, {"id": L.CRATER, "name": "crater"}]
@@ -64,15 +65,13 @@ def _viewpoints(seed: int, n: int) -> list[dict]:
     return out
 
 
-def _spec_for(base, seed: int, var: dict, vp: dict | None = None):
+def _spec_for(base, seed: int, var: dict, vp: dict | None = None, size=(IMAGE_W, IMAGE_H)):
     """The scenario spec of one world (and viewpoint), built through model_copy."""
     t = base.terrain
     terrain = t.model_copy(
         update={
             "rocks": t.rocks.model_copy(update={"abundance_k": var["rock_abundance_k"]}),
-            "craters": t.craters.model_copy(
-                update={"density_scale": var["crater_density_scale"]}
-            ),
+            "craters": t.craters.model_copy(update={"density_scale": var["crater_density_scale"]}),
         }
     )
     lighting = base.lighting.model_copy(
@@ -81,7 +80,7 @@ def _spec_for(base, seed: int, var: dict, vp: dict | None = None):
             "sun_azimuth_deg": var["sun_azimuth_deg"],
         }
     )
-    camera = base.camera.model_copy(update={"width_px": IMAGE_W, "height_px": IMAGE_H})
+    camera = base.camera.model_copy(update={"width_px": int(size[0]), "height_px": int(size[1])})
     update = {
         "seed": int(seed),
         "terrain": terrain,
@@ -162,20 +161,9 @@ def _project_truth(terrain, frame, label: np.ndarray) -> tuple[list, list]:
 
 
 def component_boxes(label: np.ndarray, classes=(L.ROCK, L.CRATER), min_px: int = 1) -> list:
-    """COCO-style boxes of the connected components of the given classes of a class map.
-
-    Returns a list of dicts with ``category_id``, ``bbox`` [x, y, w, h] and ``area``.
-    """
-    out = []
-    for c in classes:
-        n, _, stats, _ = cv2.connectedComponentsWithStats(
-            (label == c).astype(np.uint8), connectivity=8
-        )
-        for s in stats[1:]:
-            x, y, bw, bh, a = (int(v) for v in s)
-            if a >= min_px:
-                out.append({"category_id": int(c), "bbox": [x, y, bw, bh], "area": a})
-    return out
+    """COCO-style boxes (``category_id``, ``bbox`` [x, y, w, h], ``area``) of the connected
+    components of the given classes of a class map (`hda.network.class_boxes`)."""
+    return class_boxes(label, classes, min_px)
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -198,8 +186,12 @@ def generate(
     views_per_world: int = 4,
     base_seed: int = 1000,
     log=print,
+    size=(IMAGE_W, IMAGE_H),
 ) -> dict:
     """Render n images (ceil(n / views_per_world) terrains) into out_dir.
+
+    size: (width, height) of the images; the intrinsics scale with it (the paper's
+    camera is 2592 x 1944; the default 1024 x 768 is the paper's network input).
 
     Terrain seeds are base_seed, base_seed + 1, ...; each seed's split is
     `split_of_seed(seed)`. Resumable: images whose files all exist are not re-rendered.
@@ -228,7 +220,7 @@ def generate(
         if all((out / "meta" / f"{i}.json").is_file() for i in ids):
             continue
         var = _variation(seed)
-        spec = _spec_for(base, seed, var)
+        spec = _spec_for(base, seed, var, size=size)
         built = build(spec)
         labeller = TruthLabeller(
             built.terrain,
@@ -239,8 +231,8 @@ def generate(
         )
         camera = Camera(built.world)
         try:
-            for img_id, vp in zip(ids, vps):
-                vspec = _spec_for(base, seed, var, vp)
+            for img_id, vp in zip(ids, vps, strict=False):
+                vspec = _spec_for(base, seed, var, vp, size)
                 world = dataclasses.replace(built.world, spec=vspec)
                 physics = Physics(world)
                 frame = camera.render(physics.data, 0.0)
@@ -251,8 +243,8 @@ def generate(
                     "split": split_of_seed(seed),
                     "terrain_seed": seed,
                     "scenario": str(scenario) if scenario else "<defaults>",
-                    "width_px": IMAGE_W,
-                    "height_px": IMAGE_H,
+                    "width_px": int(label.shape[1]),
+                    "height_px": int(label.shape[0]),
                     "K": frame.K.tolist(),
                     "R_WC": frame.pose.R_WC.tolist(),
                     "r_W_m": frame.pose.r_W.tolist(),
@@ -280,12 +272,11 @@ def generate(
 def write_index(out_dir) -> dict:
     """(Re)write splits.json and the per-split COCO annotation files from meta/ and labels/."""
     out = Path(out_dir)
-    metas = sorted((json.loads(p.read_text()) for p in (out / "meta").glob("*.json")),
-                   key=lambda m: m["id"])
+    metas = sorted(
+        (json.loads(p.read_text()) for p in (out / "meta").glob("*.json")), key=lambda m: m["id"]
+    )
     splits: dict = {s: {"terrain_seeds": [], "images": []} for s in ("train", "val", "test")}
-    coco = {
-        s: {"images": [], "annotations": [], "categories": CATEGORIES} for s in splits
-    }
+    coco = {s: {"images": [], "annotations": [], "categories": CATEGORIES} for s in splits}
     ann_id = 1
     for k, m in enumerate(metas):
         s = m["split"]
@@ -293,14 +284,17 @@ def write_index(out_dir) -> dict:
             splits[s]["terrain_seeds"].append(m["terrain_seed"])
         splits[s]["images"].append(m["id"])
         coco[s]["images"].append(
-            {"id": k + 1, "file_name": f"images/{m['id']}.png", "width": m["width_px"],
-             "height": m["height_px"], "terrain_seed": m["terrain_seed"]}
+            {
+                "id": k + 1,
+                "file_name": f"images/{m['id']}.png",
+                "width": m["width_px"],
+                "height": m["height_px"],
+                "terrain_seed": m["terrain_seed"],
+            }
         )
         label = cv2.imread(str(out / "labels" / f"{m['id']}.png"), cv2.IMREAD_UNCHANGED)
         for b in component_boxes(label):
-            coco[s]["annotations"].append(
-                {"id": ann_id, "image_id": k + 1, "iscrowd": 0, **b}
-            )
+            coco[s]["annotations"].append({"id": ann_id, "image_id": k + 1, "iscrowd": 0, **b})
             ann_id += 1
     for s in splits:
         _atomic_write(out / f"annotations_{s}.json", json.dumps(coco[s]).encode())

@@ -33,8 +33,8 @@ from sim.scenario import ScenarioSpec
 from sim.selectors import Selection
 
 _UP = np.array([0.0, 0.0, 1.0])
-# Above this height (lowest footpad over the terrain) nothing can touch the ground
-# within one control step, so the physics steps a whole control period in one call.
+# Above this height over the ground nothing can touch it within one control step, so
+# the physics steps a whole control period in one call.
 _BLOCK_STEP_HEIGHT_M = 5.0
 
 
@@ -113,6 +113,8 @@ def fly(
     controller.set_target(com_up_m.copy())  # towards the ILS until a site arrives
     touch_t = None
     step = 0
+    # Legs reach below the COM by com_height; tilted, a little more: keep a metre spare.
+    clearance = GroundClearance(physics.world.terrain, spec.lander.com_height_m + 1.0)
     while True:
         t = physics.time_s
         nav = navigation.estimate(physics)
@@ -163,7 +165,7 @@ def fly(
         # Physics: in one block high up; step by step near the ground, so that first
         # contact is caught at the physics rate.
         t0 = time.perf_counter()
-        if touch_t is None and height_above_ground_m(physics) > _BLOCK_STEP_HEIGHT_M:
+        if touch_t is None and clearance.height_m(physics.r_W) > _BLOCK_STEP_HEIGHT_M:
             physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
         else:
             for _ in range(substeps):
@@ -193,11 +195,38 @@ def fly(
     return res
 
 
-def height_above_ground_m(physics: Physics) -> float:
-    """Height of the lowest footpad bottom over the terrain below it (truth)."""
-    pads = physics.pad_positions_W()
-    ground = physics.world.terrain.elevation(pads[:, 0], pads[:, 1])
-    return float(np.min(pads[:, 2] - ground) - physics.world.geometry.pad_radius_m)
+class GroundClearance:
+    """Cheap lower bound of the lander's height over the ground (truth, for stepping).
+
+    The top surface's maximum over 10 m blocks (dilated by one block) bounds the ground
+    under anything within a block of the lander; outside the fine grid, the whole
+    terrain's maximum does.
+    """
+
+    _BLOCK_M = 10.0
+
+    def __init__(self, terrain, com_height_m: float):
+        g = terrain.fine
+        n = max(1, round(self._BLOCK_M / g.posting_m))
+        z = np.asarray(terrain.surface_m)
+        ny, nx = (z.shape[0] + n - 1) // n, (z.shape[1] + n - 1) // n
+        pad = np.full((ny * n, nx * n), -np.inf)
+        pad[: z.shape[0], : z.shape[1]] = z
+        block = pad.reshape(ny, n, nx, n).max(axis=(1, 3))
+        grown = np.pad(block, 1, mode="edge")
+        self._max = np.max([grown[i : i + ny, j : j + nx] for i in range(3) for j in range(3)], axis=0)
+        self._g, self._n = g, n
+        self._global_max = max(float(np.max(z)), float(np.max(terrain.coarse.z_m)))
+        self._com_height_m = com_height_m
+
+    def height_m(self, r_W: np.ndarray) -> float:
+        """A lower bound of the footpads' height over the ground below the lander."""
+        g, n = self._g, self._n
+        j = int((r_W[0] - g.x0_m) // (g.posting_m * n))
+        i = int((r_W[1] - g.y0_m) // (g.posting_m * n))
+        inside = 0 <= i < self._max.shape[0] and 0 <= j < self._max.shape[1]
+        top = self._max[i, j] if inside else self._global_max
+        return float(r_W[2] - self._com_height_m - top)
 
 
 def _touching(physics: Physics) -> bool:

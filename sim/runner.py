@@ -119,7 +119,12 @@ def run_one(
     selector = make_selector(spec, built.terrain)
     vehicle = vehicle_params(spec)
     planner = DivertPlanner(planning_vehicle(spec, vehicle), PlannerConfig(n_nodes=spec.guidance.n_nodes))
-    controller = Controller(vehicle, replan_hz=spec.guidance.replan_hz, planner=planner)
+    controller = Controller(
+        vehicle,
+        replan_hz=spec.guidance.replan_hz,
+        planner=planner,
+        min_replan_tf_s=spec.guidance.freeze_replan_s,
+    )
     recorder = NullRecorder()
     if spec.sim.record and out_dir is not None:
         recorder = Recorder(Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz)

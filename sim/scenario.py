@@ -120,8 +120,8 @@ class TerrainSpec(_Spec):
     source: Literal["procedural", "dem"] = "procedural"
     extent_m: PosFloat = 1200.0
     coarse_posting_m: PosFloat = 4.0
-    fine_extent_m: PosFloat = 200.0
-    fine_posting_m: Annotated[float, Field(gt=0, le=1.0)] = 0.2
+    fine_extent_m: PosFloat = 240.0
+    fine_posting_m: Annotated[float, Field(gt=0, le=1.0)] = 0.25
     rms_slope_deg: Annotated[float, Field(ge=0, lt=45)] = 4.0
     hurst: Annotated[float, Field(gt=0, lt=1)] = 0.8
     craters: CraterSpec = CraterSpec()
@@ -259,6 +259,9 @@ class HdaSpec(_Spec):
     max_slope_deg: Annotated[float, Field(gt=0, lt=90)] = 10.0
     max_hazard_height_m: PosFloat = 0.3
     max_sites: Annotated[int, Field(ge=1)] = 10
+    sfm_features: Annotated[int, Field(ge=100, le=50000)] = Field(
+        12000, description="ORB features of the reference frame (more: better slopes, slower)"
+    )
     model_path: str | None = Field(None, description="ONNX model; null = the shipped one")
 
 
@@ -276,6 +279,9 @@ class GuidanceSpec(_Spec):
     v_td_mps: PosFloat = Field(0.9, description="terminal vertical descent speed")
     plan_thrust_margin: Annotated[float, Field(ge=0, lt=0.5)] = Field(
         0.15, description="fraction of max thrust the plan leaves to the feedback"
+    )
+    freeze_replan_s: NonNegFloat = Field(
+        12.0, description="no re-plans in the plan's last seconds; the feedback finishes it"
     )
     plan_tilt_margin_deg: Annotated[float, Field(ge=0, lt=30)] = Field(
         5.0, description="how much narrower the plan's pointing cone is than the vehicle's"

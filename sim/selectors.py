@@ -126,6 +126,7 @@ class HdaSelector:
             max_slope_deg=h.max_slope_deg,
             max_roughness_m=h.max_hazard_height_m,
             max_sites=h.max_sites,
+            n_orb_features=h.sfm_features,
             **({"model_path": h.model_path} if h.model_path else {}),
         )
         self.pipeline = HdaPipeline(self.config)

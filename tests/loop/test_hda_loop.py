@@ -19,7 +19,9 @@ def nominal_window():
 @pytest.fixture(scope="module")
 def nominal_result(nominal_window):
     frames, _ = nominal_window
-    return HdaPipeline(HdaConfig(detector="labels", site_finder="distance")).run(frames)
+    spec = load_scenario("scenarios/nominal.yaml")
+    config = HdaConfig(detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features)
+    return HdaPipeline(config).run(frames)
 
 
 def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
@@ -41,14 +43,16 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
     sites = nominal_result.sites[:3]
     assert sites, nominal_result.reason
     for s in sites:
-        truth = built.terrain.footprint(s.centre_W[0], s.centre_W[1], radius_m=5.0)
+        truth = built.terrain.footprint(s.centre_W[0], s.centre_W[1], radius_m=s.radius_m)
+        assert truth.fine, "site outside the fine terrain: the truth there is too coarse"
         assert abs(s.slope_deg - truth.slope_deg) <= 2.0, (s.centre_W, s.slope_deg, truth.slope_deg)
 
 
 def _top_site_truly_safe(seed: int, detector: str) -> bool:
     spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
     frames, built = render_imaging_window(spec)
-    res = HdaPipeline(HdaConfig(detector=detector, site_finder=spec.hda.site_finder)).run(frames)
+    config = HdaConfig(detector=detector, site_finder=spec.hda.site_finder, n_orb_features=spec.hda.sfm_features)
+    res = HdaPipeline(config).run(frames)
     if not res.sites:
         return False
     c = res.sites[0].centre_W

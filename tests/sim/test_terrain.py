@@ -253,7 +253,7 @@ def test_footprint_of_a_tilted_plane():
     fp = t.footprint(3.0, -2.0, radius_m=5.0)
     assert fp.slope_deg == pytest.approx(8.0, abs=1e-6)
     assert fp.relief_m < 1e-9 and fp.is_safe()
-    assert fp.n_cells == pytest.approx(math.pi * 25 / 0.04, rel=0.02)
+    assert fp.n_cells == pytest.approx(math.pi * 25 / t.fine.posting_m**2, rel=0.02)
 
 
 # --------------------------------------------------------------------------- safety map
