@@ -82,6 +82,11 @@ _DISPERSION_TARGETS = {
 }
 
 
+# Wall-clock fields of a record and of `sim.runner` summaries (latency_s is handled
+# apart: it is wall-clock only when measured).
+_WALL_KEYS = frozenset({"wall_s", "wall_timings_s", "compute_s", "max_solve_s"})
+
+
 # --------------------------------------------------------------------------- dispersions
 def _uniform(u: float, bounds: tuple[float, float]) -> float:
     low, high = bounds
@@ -184,15 +189,14 @@ def sample_run(
     if d.crater_density_scale is not None:
         values["crater_density_scale"] = _uniform(u_craters, d.crater_density_scale)
         data["terrain"]["craters"]["density_scale"] = values["crater_density_scale"]
+    # Vehicle errors belong to the truth only: guidance keeps flying the nominal vehicle.
+    # They reach the run function as ``truth`` (see `truth_of`), not through the spec.
     if d.thrust_error_sigma > 0:
         values["thrust_error"] = float(d.thrust_error_sigma * z_thrust)
-        data["lander"]["thrust_max_N"] = spec.lander.thrust_max_N * (1 + values["thrust_error"])
     if d.isp_error_sigma > 0:
         values["isp_error"] = float(d.isp_error_sigma * z_isp)
-        data["lander"]["isp_s"] = spec.lander.isp_s * (1 + values["isp_error"])
     if d.mass_error_sigma_kg > 0:
         values["mass_error_kg"] = float(d.mass_error_sigma_kg * z_mass)
-        data["lander"]["dry_mass_kg"] = spec.lander.dry_mass_kg + values["mass_error_kg"]
     if d.hda_latency_s is not None:
         values["hda_latency_s"] = _uniform(u_latency, d.hda_latency_s)
         data["hda"]["latency_s"] = values["hda_latency_s"]
@@ -214,6 +218,18 @@ def sample_run(
             spec.name, key, f"run {index}: dispersed {'.'.join(loc)}: {err['msg']}"
         ) from None
     return run_spec, values, terrain_seed
+
+
+def truth_of(spec: ScenarioSpec, values: dict) -> dict:
+    """The run's truth/belief differences (``sim.runner.run_one``'s ``truth``)."""
+    truth = {}
+    if "thrust_error" in values:
+        truth["thrust_scale"] = 1.0 + values["thrust_error"]
+    if "isp_error" in values:
+        truth["isp_s"] = spec.lander.isp_s * (1.0 + values["isp_error"])
+    if "mass_error_kg" in values:
+        truth["mass_offset_kg"] = values["mass_error_kg"]
+    return truth
 
 
 # --------------------------------------------------------------------------- one run
@@ -258,11 +274,13 @@ def execute_run(task: dict) -> dict:
         run_spec = ScenarioSpec.model_validate(task["run_spec"])
         fn = resolve_run_fn(task["run_fn"])
         out_dir = Path(task["out_dir"]) if task.get("out_dir") else None
+        kwargs = {"truth": task["truth"]} if task.get("truth") else {}
         summary = fn(
             run_spec,
             run_index=record["run_index"],
             out_dir=out_dir,
             terrain_seed=task["terrain_seed"],
+            **kwargs,
         )
         # A JSON round trip: the record must be plain data, and equal wherever it ran.
         summary = json.loads(json.dumps(summary, default=_plain))
@@ -289,7 +307,9 @@ def comparable_record(record: dict) -> dict:
     def strip(node):
         if isinstance(node, dict):
             return {
-                k: strip(v) for k, v in node.items() if k != "wall_s" and not k.endswith("_wall_s")
+                k: strip(v)
+                for k, v in node.items()
+                if k not in _WALL_KEYS and not k.endswith("_wall_s")
             }
         if isinstance(node, list):
             return [strip(v) for v in node]
@@ -642,6 +662,7 @@ def run_campaign(
             },
             "run_spec": run_spec.model_dump(mode="json"),
             "terrain_seed": terrain_seed,
+            "truth": truth_of(spec, values),
             "run_fn": run_fn,
             "out_dir": str(runs_dir / name),
         }

@@ -65,8 +65,9 @@ def _plot_success(table) -> str:
     names = [str(row["selector"]) for row in table]
     rates = [row["rate"] or 0.0 for row in table]
     err = [
-        [r - row["low"] for r, row in zip(rates, table, strict=True)],
-        [row["high"] - r for r, row in zip(rates, table, strict=True)],
+        # max(0, .): at k = n the interval's top is 1 - 1e-16, below the rate.
+        [max(0.0, r - row["low"]) for r, row in zip(rates, table, strict=True)],
+        [max(0.0, row["high"] - r) for r, row in zip(rates, table, strict=True)],
     ]
     ax.bar(names, rates, color=[_colour(row["selector"]) for row in table], alpha=0.8)
     ax.errorbar(names, rates, yerr=err, fmt="none", ecolor="k", capsize=6)
@@ -206,8 +207,8 @@ def _plot_success_against(records, selectors, key, xlabel) -> str | None:
             lo, hi = wilson_interval(k, n)
             cs.append(centres[b])
             rate.append(k / n)
-            low.append(k / n - lo)
-            high.append(hi - k / n)
+            low.append(max(0.0, k / n - lo))
+            high.append(max(0.0, hi - k / n))
         if cs:
             ax.errorbar(
                 cs,

@@ -16,7 +16,7 @@ from sim.seeding import run_streams
 _SUCCESS_PROBABILITY = {"ils": 0.4, "oracle": 0.95, "hda": 0.8}
 
 
-def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
     """A deterministic summary: success and touchdown from the run's seeds and spec."""
     start_s = time.perf_counter()
     rng = run_streams(spec.seed, run_index, terrain_seed).misc
@@ -64,20 +64,20 @@ def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
     }
 
 
-def slow_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+def slow_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
     """`fast_run` after a short sleep, so a campaign can be killed midway."""
     time.sleep(0.4)
     return fast_run(spec, run_index, out_dir, terrain_seed)
 
 
-def raising_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+def raising_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
     """`fast_run`, except that run 2 raises."""
     if run_index == 2:
         raise RuntimeError("forced failure of run 2")
     return fast_run(spec, run_index, out_dir, terrain_seed)
 
 
-def crashing_run(spec, run_index=0, out_dir=None, terrain_seed=None) -> dict:
+def crashing_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
     """`fast_run`, except that run 1 kills its worker process (like a segfault would)."""
     if run_index == 1:
         os._exit(3)

@@ -22,6 +22,7 @@ from sim.montecarlo import (
     load_campaign,
     run_campaign,
     sample_run,
+    truth_of,
 )
 from sim.scenario import ScenarioSpec, load_scenario
 from sim.stats import wilson_interval
@@ -96,9 +97,13 @@ def test_dispersions_depend_only_on_seed_and_index_and_stay_in_range(spec):
     assert run_spec.approach.velocity_mps[2] == pytest.approx(
         -7.0 + values["velocity_offset_z_mps"]
     )
-    assert run_spec.lander.thrust_max_N == pytest.approx(4500.0 * (1 + values["thrust_error"]))
-    assert run_spec.lander.isp_s == pytest.approx(320.0 * (1 + values["isp_error"]))
-    assert run_spec.lander.dry_mass_kg == pytest.approx(700.0 + values["mass_error_kg"])
+    # Vehicle errors stay out of the spec (guidance flies the nominal vehicle) and reach
+    # the run as its truth.
+    assert run_spec.lander == spec.lander
+    truth = truth_of(spec, values)
+    assert truth["thrust_scale"] == pytest.approx(1 + values["thrust_error"])
+    assert truth["isp_s"] == pytest.approx(320.0 * (1 + values["isp_error"]))
+    assert truth["mass_offset_kg"] == pytest.approx(values["mass_error_kg"])
 
     # Turning one dispersion off leaves the others' values alone.
     fewer = load_scenario(None, ["name=mc-test", *DISPERSED[1:]])

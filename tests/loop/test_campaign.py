@@ -1,0 +1,38 @@
+"""Monte Carlo campaigns with the real closed loop (the fake-run tests are in tests/sim)."""
+
+import json
+
+import pyarrow.parquet as pq
+import pytest
+
+from sim.cli import main
+
+LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240", "--set", "sim.record=false"]
+
+
+def test_six_run_benign_campaign(tmp_path, capsys):
+    out = tmp_path / "mc"
+    args = ["mc", "scenarios/benign.yaml", "-n", "6", "--seed", "3", "--workers", "2", "--out", str(out), *LOW_RES]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "95 %" in printed or "Wilson" in printed
+    records = sorted(out.glob("runs/*.json"))
+    assert len(records) == 6
+    assert all("sim_error" not in json.loads(p.read_text())["failure_modes"] for p in records)
+    assert pq.read_table(out / "results.parquet").num_rows == 6
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 3
+    # Rerunning the same command resumes: nothing is flown again, nothing duplicated.
+    assert main(args) == 0
+    assert len(sorted(out.glob("runs/*.json"))) == 6
+
+
+@pytest.mark.slow
+def test_oracle_beats_blind_landing_on_hazardous(tmp_path, capsys):
+    out = tmp_path / "mc"
+    args = ["mc", "scenarios/hazardous.yaml", "-n", "20", "--selectors", "ils,oracle", "--workers", "2", "--out", str(out), *LOW_RES]
+    assert main(args) == 0
+    print(capsys.readouterr().out)
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    rate = {s: sum(r["success"] for r in rows if r["selector"] == s) / 20 for s in ("ils", "oracle")}
+    assert rate["oracle"] >= rate["ils"] + 0.5
