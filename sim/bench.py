@@ -59,13 +59,16 @@ def bench_render(args) -> int:
             f"{built.world_s:.2f} s; target <= 10 s {_ok(build_s, 10)}), renderer {renderer_s:.2f} s; "
             f"fine hfield {fine[1]}x{fine[0]}, {len(built.world.rock_geom_to_rock)} rock geoms"
         )
-        print(f"    frame RGB {rgb * 1000:.0f} ms (target <= {target} s {_ok(rgb, target)}), RGB+depth+seg {full * 1000:.0f} ms")
+        print(
+            f"    frame RGB {rgb * 1000:.0f} ms (target <= {target} s {_ok(rgb, target)}), RGB+depth+seg {full * 1000:.0f} ms"
+        )
     return 0
 
 
 def bench_guidance(args) -> int:
     """Cold and warm solve times and propellant against the convex reference."""
-    from guidance.bench import bench_guidance as run, format_report
+    from guidance.bench import bench_guidance as run
+    from guidance.bench import format_report
 
     print(format_report(run(repeats=args.repeats or 5)))
     return 0
@@ -76,7 +79,6 @@ def bench_hda(args) -> int:
     from hda.bench import bench_hda as run
     from hda.bench import format_table
     from hda.config import HdaConfig
-
     from sim.window import render_imaging_window
 
     n_runs = args.repeats or 100
@@ -118,7 +120,9 @@ def bench_loop(args) -> int:
         print(f"  {k:<20} {v:7.2f} s")
     print(f"  {'total':<20} {wall_s:7.2f} s   (target <= 30 s {_ok(wall_s, 30)}, goal 15 s)")
     rtf = sim_s / max(t.get("physics_s", 1e-9), 1e-9)
-    print(f"  physics alone: {rtf:.0f} x real time (target >= 100 x {'ok' if rtf >= 100 else 'UNDER TARGET'})")
+    print(
+        f"  physics alone: {rtf:.0f} x real time (target >= 100 x {'ok' if rtf >= 100 else 'UNDER TARGET'})"
+    )
     print(f"  outcome: {'landed' if summary['success'] else summary['failure_modes']}")
     return 0
 
@@ -146,4 +150,10 @@ def bench_mc(args) -> int:
 
 def main(args) -> int:
     """Dispatch `lander bench WHAT`."""
-    return {"render": bench_render, "guidance": bench_guidance, "hda": bench_hda, "loop": bench_loop, "mc": bench_mc}[args.what](args)
+    return {
+        "render": bench_render,
+        "guidance": bench_guidance,
+        "hda": bench_hda,
+        "loop": bench_loop,
+        "mc": bench_mc,
+    }[args.what](args)

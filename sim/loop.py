@@ -214,7 +214,9 @@ class GroundClearance:
         pad[: z.shape[0], : z.shape[1]] = z
         block = pad.reshape(ny, n, nx, n).max(axis=(1, 3))
         grown = np.pad(block, 1, mode="edge")
-        self._max = np.max([grown[i : i + ny, j : j + nx] for i in range(3) for j in range(3)], axis=0)
+        self._max = np.max(
+            [grown[i : i + ny, j : j + nx] for i in range(3) for j in range(3)], axis=0
+        )
         self._g, self._n = g, n
         self._global_max = max(float(np.max(z)), float(np.max(terrain.coarse.z_m)))
         self._com_height_m = com_height_m
@@ -251,11 +253,15 @@ def selection_latency_s(spec: ScenarioSpec, selection: Selection) -> tuple[float
     return selection.compute_s + extra, "measured"
 
 
-def apply_selection(spec: ScenarioSpec, res: FlightResult, controller: Controller, com_up_m, t: float) -> None:
+def apply_selection(
+    spec: ScenarioSpec, res: FlightResult, controller: Controller, com_up_m, t: float
+) -> None:
     """Hand the selected site to guidance, or keep the ILS (late or no selection)."""
     sel = res.selection
     if res.latency_s > spec.hda.budget_s:
-        res.events.append({"t_s": t, "event": "selection_late", "latency_s": res.latency_s, "kept": "ils"})
+        res.events.append(
+            {"t_s": t, "event": "selection_late", "latency_s": res.latency_s, "kept": "ils"}
+        )
         return
     if sel.site_W is None:
         res.events.append({"t_s": t, "event": "no_site", "reason": sel.reason, "kept": "ils"})
@@ -289,7 +295,9 @@ def track_contacts(physics: Physics, res: FlightResult) -> None:
     others = tuple(sorted(set(td.other_parts_touched) | set(c.other_parts)))
     rocks = tuple(sorted(set(td.rocks_touched) | set(c.rocks_touched)))
     if others != td.other_parts_touched or rocks != td.rocks_touched:
-        res.touchdown = Touchdown(**{**td.__dict__, "other_parts_touched": others, "rocks_touched": rocks})
+        res.touchdown = Touchdown(
+            **{**td.__dict__, "other_parts_touched": others, "rocks_touched": rocks}
+        )
 
 
 def settled(physics: Physics, td: Touchdown) -> Touchdown:

@@ -22,8 +22,18 @@ def add_parser(sub, scenario_args, func) -> None:
     s.add_argument("--seed", type=int, default=0, help="campaign seed")
     s.add_argument("--workers", type=int, default=2, help="local worker processes (0: in-process)")
     s.add_argument("--scheduler", default=None, help="dask scheduler address tcp://HOST:PORT")
-    s.add_argument("--dask-local", type=int, default=None, metavar="K", help="start a K-worker dask LocalCluster on loopback")
-    s.add_argument("--selectors", default=None, help="comma list, e.g. ils,oracle,hda (default: the scenario's)")
+    s.add_argument(
+        "--dask-local",
+        type=int,
+        default=None,
+        metavar="K",
+        help="start a K-worker dask LocalCluster on loopback",
+    )
+    s.add_argument(
+        "--selectors",
+        default=None,
+        help="comma list, e.g. ils,oracle,hda (default: the scenario's)",
+    )
     s.add_argument("--out", default=None, help="campaign folder (default out/mc-<scenario>)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=func)

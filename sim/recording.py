@@ -97,25 +97,49 @@ class Recorder:
         rec = self.rec
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         verts, tris, colors = terrain_mesh(built.terrain)
-        rec.log(TERRAIN, rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=colors), static=True)
+        rec.log(
+            TERRAIN,
+            rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=colors),
+            static=True,
+        )
         t = built.terrain
         # The rocks that matter to a lander (D >= 0.3 m; the largest few thousand).
         big = np.flatnonzero(t.rock_d_m >= _ROCK_LOG_MIN_D_M)[:_ROCK_LOG_MAX]
         centres = np.column_stack([t.rock_xy_m[big], t.rock_z_base_m[big]])
         half = np.column_stack([t.rock_d_m[big] / 2, t.rock_d_m[big] / 2, t.rock_h_m[big]])
-        rec.log(ROCKS, rr.Ellipsoids3D(centers=centres, half_sizes=half, colors=[(120, 110, 100)], fill_mode="solid"), static=True)
+        rec.log(
+            ROCKS,
+            rr.Ellipsoids3D(
+                centers=centres, half_sizes=half, colors=[(120, 110, 100)], fill_mode="solid"
+            ),
+            static=True,
+        )
         w = built.spec.camera.width_px
         h = built.spec.camera.height_px
         rec.log(CAMERA, rr.Transform3D(translation=r_BC_m, mat3x3=R_BC), static=True)
         rec.log(
             CAMERA,
-            rr.Pinhole(image_from_camera=camera_K, width=w, height=h, camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=20.0),
+            rr.Pinhole(
+                image_from_camera=camera_K,
+                width=w,
+                height=h,
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=20.0,
+            ),
             static=True,
         )
         ctx = rr.AnnotationContext([(k, L.NAMES[k], LABEL_COLORS[k]) for k in L.NAMES])
         rec.log(f"{CAMERA}/labels", ctx, static=True)
-        rec.log(HDA_MASK, rr.AnnotationContext([(0, "free", (0, 0, 0)), (1, "hazard", (255, 0, 0))]), static=True)
-        rec.log(SITES, rr.Points3D([[0.0, 0.0, 0.0]], radii=0.5, colors=[(255, 255, 0)], labels=["ILS"]), static=True)
+        rec.log(
+            HDA_MASK,
+            rr.AnnotationContext([(0, "free", (0, 0, 0)), (1, "hazard", (255, 0, 0))]),
+            static=True,
+        )
+        rec.log(
+            SITES,
+            rr.Points3D([[0.0, 0.0, 0.0]], radii=0.5, colors=[(255, 255, 0)], labels=["ILS"]),
+            static=True,
+        )
         for name in PLOTS:
             rec.log(f"plots/{name}", rr.SeriesLines(names=name), static=True)
 
@@ -137,7 +161,12 @@ class Recorder:
         if pts:
             colors = [(0, 255, 0)] + [(0, 140, 255)] * (len(pts) - 1)
             labels = [f"#{s['rank']}" for s in selection.sites]
-            rec.log(SITES, rr.Points3D(pts, radii=[1.0] + [0.6] * (len(pts) - 1), colors=colors, labels=labels))
+            rec.log(
+                SITES,
+                rr.Points3D(
+                    pts, radii=[1.0] + [0.6] * (len(pts) - 1), colors=colors, labels=labels
+                ),
+            )
         r = selection.hda_result
         if r is None:
             return
@@ -152,11 +181,19 @@ class Recorder:
         elif d.candidates:
             # Another site finder: its candidate regions take the quadtree's place.
             boxes = np.array([c.box_px for c in d.candidates], float)
-            rec.log(HDA_QUADTREE, rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:4], colors=[(0, 200, 0)]))
+            rec.log(
+                HDA_QUADTREE,
+                rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:4], colors=[(0, 200, 0)]),
+            )
         if d.class_map is not None:
             boxes = component_boxes(d.class_map)
             if len(boxes):
-                rec.log(HDA_DETECTIONS, rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:4], class_ids=boxes[:, 4].astype(int)))
+                rec.log(
+                    HDA_DETECTIONS,
+                    rr.Boxes2D(
+                        mins=boxes[:, :2], sizes=boxes[:, 2:4], class_ids=boxes[:, 4].astype(int)
+                    ),
+                )
         if len(d.points_W):
             rec.log(SFM_POINTS, rr.Points3D(d.points_W, radii=0.1, colors=[(0, 200, 255)]))
 
@@ -169,7 +206,10 @@ class Recorder:
         rec = self.rec
         q = physics.q_WB
         r = physics.r_W
-        rec.log(LANDER, rr.Transform3D(translation=r, quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])))
+        rec.log(
+            LANDER,
+            rr.Transform3D(translation=r, quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])),
+        )
         self._track.append(r)
         rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
         plan = getattr(controller, "plan", None)
@@ -213,7 +253,9 @@ def terrain_mesh(terrain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     idx = np.arange(ny * nx).reshape(ny, nx)
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    tris = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])]).astype(np.uint32)
+    tris = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])]).astype(
+        np.uint32
+    )
     shade = np.clip(140 + 60 * (z - z.mean()) / (z.std() + 1e-9), 60, 230).astype(np.uint8).ravel()
     colors = np.column_stack([shade, shade, shade])
     return verts, tris, colors
@@ -243,7 +285,17 @@ def replay(path: Path, web: bool = False, port: int = 9090) -> int:
         raise InputError(str(path), "", "no such recording")
     if web:
         # The viewer listens on loopback only; open http://127.0.0.1:PORT in a browser.
-        cmd = [sys.executable, "-m", "rerun", "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), str(path)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "rerun",
+            "--web-viewer",
+            "--bind",
+            "127.0.0.1",
+            "--web-viewer-port",
+            str(port),
+            str(path),
+        ]
     else:
         cmd = [sys.executable, "-m", "rerun", str(path)]
     return subprocess.call(cmd)
@@ -275,7 +327,9 @@ def read_entities(path: Path) -> dict[str, dict]:
 
     out: dict[str, dict] = {}
     for chunk in RrdReader(str(path)).stream():
-        e = out.setdefault(chunk.entity_path.lstrip("/"), {"components": set(), "timelines": set(), "rows": 0})
+        e = out.setdefault(
+            chunk.entity_path.lstrip("/"), {"components": set(), "timelines": set(), "rows": 0}
+        )
         e["components"].update(chunk.to_record_batch().schema.names)
         e["timelines"].update(chunk.timeline_names)
         e["rows"] += chunk.num_rows

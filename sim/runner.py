@@ -52,7 +52,9 @@ def vehicle_params(spec: ScenarioSpec) -> VehicleParams:
         glide_slope_deg=g.glide_slope_deg,
         max_speed_mps=g.max_speed_mps,
         torque_max_Nm=lan.torque_max_Nm,
-        inertia_kgm2=tuple(float(v) for v in lander_inertia_kgm2(spec, lan.dry_mass_kg + lan.propellant_kg)),
+        inertia_kgm2=tuple(
+            float(v) for v in lander_inertia_kgm2(spec, lan.dry_mass_kg + lan.propellant_kg)
+        ),
         h_term_m=g.h_term_m,
         v_td_mps=g.v_td_mps,
     )
@@ -102,7 +104,9 @@ def run_one(
         isp_s=truth.get("isp_s"),
         mass_offset_kg=truth.get("mass_offset_kg", 0.0),
     )
-    navigation = Navigation(spec.navigation, spec.faults, built.streams.navigation, -truth.get("mass_offset_kg", 0.0))
+    navigation = Navigation(
+        spec.navigation, spec.faults, built.streams.navigation, -truth.get("mass_offset_kg", 0.0)
+    )
     needs_camera = spec.hda.selector == "hda" or (spec.sim.record and out_dir is not None)
     t0 = time.perf_counter()
     camera = Camera(built.world) if needs_camera else None
@@ -118,7 +122,9 @@ def run_one(
         )
     selector = make_selector(spec, built.terrain)
     vehicle = vehicle_params(spec)
-    planner = DivertPlanner(planning_vehicle(spec, vehicle), PlannerConfig(n_nodes=spec.guidance.n_nodes))
+    planner = DivertPlanner(
+        planning_vehicle(spec, vehicle), PlannerConfig(n_nodes=spec.guidance.n_nodes)
+    )
     controller = Controller(
         vehicle,
         replan_hz=spec.guidance.replan_hz,
@@ -127,11 +133,23 @@ def run_one(
     )
     recorder = NullRecorder()
     if spec.sim.record and out_dir is not None:
-        recorder = Recorder(Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz)
+        recorder = Recorder(
+            Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz
+        )
         R_BC, r_BC = camera_mount(physics, camera)
         recorder.log_static(built, camera.K, R_BC, r_BC)
     try:
-        result = fly(spec, physics, navigation, camera, labeller, selector, controller, recorder, built.world.rock_geom_to_rock)
+        result = fly(
+            spec,
+            physics,
+            navigation,
+            camera,
+            labeller,
+            selector,
+            controller,
+            recorder,
+            built.world.rock_geom_to_rock,
+        )
     except BaseException:
         if isinstance(recorder, Recorder):
             recorder.abort()
@@ -142,7 +160,9 @@ def run_one(
     t0 = time.perf_counter()
     recorder.close()
     recording_s = time.perf_counter() - t0
-    summary = summarise(spec, run_index, terrain_seed, built, physics, controller, result, navigation)
+    summary = summarise(
+        spec, run_index, terrain_seed, built, physics, controller, result, navigation
+    )
     summary["wall_timings_s"] = {
         "terrain_s": built.terrain_s,
         "world_s": built.world_s,
@@ -154,7 +174,9 @@ def run_one(
     return summary
 
 
-def summarise(spec, run_index, terrain_seed, built, physics, controller, result: FlightResult, navigation) -> dict:
+def summarise(
+    spec, run_index, terrain_seed, built, physics, controller, result: FlightResult, navigation
+) -> dict:
     """The summary dict of a flown run (DESIGN.md section 6)."""
     g = controller.summary()
     guidance_failed = bool(result.touchdown is None and g["fallbacks"])
@@ -207,7 +229,9 @@ def summarise(spec, run_index, terrain_seed, built, physics, controller, result:
             "latency_s": result.latency_s,
             "latency_source": result.latency_source,
             "budget_s": spec.hda.budget_s,
-            "within_budget": None if result.latency_s is None else bool(result.latency_s <= spec.hda.budget_s),
+            "within_budget": None
+            if result.latency_s is None
+            else bool(result.latency_s <= spec.hda.budget_s),
             "compute_s": None if sel is None else sel.compute_s,
             "frames": {"taken": result.frames_taken, "delivered": result.frames_delivered},
             "reason": None if sel is None else sel.reason,
@@ -308,7 +332,9 @@ def outcome_line(summary: dict) -> str:
         return f"SIM_ERROR: {summary.get('error')}"
     td = summary.get("touchdown") or {}
     site = summary.get("site") or {}
-    head = "LANDED" if summary["success"] else "FAILED (" + ", ".join(summary["failure_modes"]) + ")"
+    head = (
+        "LANDED" if summary["success"] else "FAILED (" + ", ".join(summary["failure_modes"]) + ")"
+    )
     if not td:
         return f"{head}: no touchdown"
     miss = site.get("miss_distance_m")

@@ -498,9 +498,7 @@ def load_scenario(path: str | Path | None, overrides=()) -> ScenarioSpec:
         dem_path = Path(spec.terrain.dem.path)
         if not dem_path.is_absolute():
             dem = spec.terrain.dem.model_copy(update={"path": str(Path(path).parent / dem_path)})
-            spec = spec.model_copy(
-                update={"terrain": spec.terrain.model_copy(update={"dem": dem})}
-            )
+            spec = spec.model_copy(update={"terrain": spec.terrain.model_copy(update={"dem": dem})})
     check_files(spec, file, _line_index(text))
     return spec
 

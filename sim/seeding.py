@@ -38,7 +38,10 @@ def run_streams(seed: int, run_index: int = 0, terrain_seed: int | None = None) 
             and a "per_run" campaign passes a seed drawn for each run.
     """
     children = np.random.SeedSequence([int(seed), int(run_index)]).spawn(len(STREAM_NAMES))
-    gens = {name: np.random.Generator(np.random.PCG64(c)) for name, c in zip(STREAM_NAMES, children, strict=True)}
+    gens = {
+        name: np.random.Generator(np.random.PCG64(c))
+        for name, c in zip(STREAM_NAMES, children, strict=True)
+    }
     gens["terrain"] = terrain_generator(seed if terrain_seed is None else terrain_seed)
     return Streams(**gens)
 

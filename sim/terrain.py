@@ -677,7 +677,9 @@ def _make_craters(spec: TerrainSpec, rng: np.random.Generator, half_m: float) ->
         if zone is not None and zone.crater_density_scale > cs.density_scale:
             # The zone's denser crater field: extra craters inside its disk.
             zone_km2 = math.pi * zone.radius_m**2 / 1e6
-            nz = rng.poisson(zone_km2 * (zone.crater_density_scale - cs.density_scale) * cs.a_per_km2 * (lo - hi))
+            nz = rng.poisson(
+                zone_km2 * (zone.crater_density_scale - cs.density_scale) * cs.a_per_km2 * (lo - hi)
+            )
             dz = (lo - rng.random(nz) * (lo - hi)) ** (-1.0 / cs.b)
             rz = zone.radius_m * np.sqrt(rng.random(nz))
             tz = rng.uniform(0, 2 * np.pi, nz)
@@ -686,8 +688,12 @@ def _make_craters(spec: TerrainSpec, rng: np.random.Generator, half_m: float) ->
             d = np.concatenate([d, dz])
             fz = rng.random(nz) < cs.fresh_fraction
             fresh = np.concatenate([fresh, fz])
-            depth_f = np.concatenate([depth_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_DEPTH_FACTOR, size=nz))])
-            rim_f = np.concatenate([rim_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_RIM_FACTOR, size=nz))])
+            depth_f = np.concatenate(
+                [depth_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_DEPTH_FACTOR, size=nz))]
+            )
+            rim_f = np.concatenate(
+                [rim_f, np.where(fz, 1.0, rng.uniform(*_DEGRADED_RIM_FACTOR, size=nz))]
+            )
         keep = np.hypot(x, y) - _CLEAR_CRATER_RADII * d / 2 >= spec.clear_radius_m
         if spec.clear_radius_m <= 0:
             keep[:] = True

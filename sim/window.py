@@ -46,12 +46,19 @@ def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:
             shots.pop(0)
             f = cam.render(physics.data, physics.time_s)
             pose = nav_camera_pose(n, R_BC, r_BC)
-            frames.append(Frame(f.rgb, f.K, pose.R_WC, pose.r_W, f.t_s, lab.label(f, built.world.rock_geom_to_rock)))
+            frames.append(
+                Frame(
+                    f.rgb,
+                    f.K,
+                    pose.R_WC,
+                    pose.r_W,
+                    f.t_s,
+                    lab.label(f, built.world.rock_geom_to_rock),
+                )
+            )
             continue
         cmd = imaging_hold(n, att, att.vehicle.gravity_mps2)
         for _ in range(substeps):
             physics.step(cmd.thrust_N, cmd.torque_B_Nm)
     cam.close()
     return frames, built
-
-

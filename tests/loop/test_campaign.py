@@ -7,12 +7,31 @@ import pytest
 
 from sim.cli import main
 
-LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240", "--set", "sim.record=false"]
+LOW_RES = [
+    "--set",
+    "camera.width_px=320",
+    "--set",
+    "camera.height_px=240",
+    "--set",
+    "sim.record=false",
+]
 
 
 def test_six_run_benign_campaign(tmp_path, capsys):
     out = tmp_path / "mc"
-    args = ["mc", "scenarios/benign.yaml", "-n", "6", "--seed", "3", "--workers", "2", "--out", str(out), *LOW_RES]
+    args = [
+        "mc",
+        "scenarios/benign.yaml",
+        "-n",
+        "6",
+        "--seed",
+        "3",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        *LOW_RES,
+    ]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "95 %" in printed or "Wilson" in printed
@@ -30,9 +49,23 @@ def test_six_run_benign_campaign(tmp_path, capsys):
 @pytest.mark.slow
 def test_oracle_beats_blind_landing_on_hazardous(tmp_path, capsys):
     out = tmp_path / "mc"
-    args = ["mc", "scenarios/hazardous.yaml", "-n", "20", "--selectors", "ils,oracle", "--workers", "2", "--out", str(out), *LOW_RES]
+    args = [
+        "mc",
+        "scenarios/hazardous.yaml",
+        "-n",
+        "20",
+        "--selectors",
+        "ils,oracle",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        *LOW_RES,
+    ]
     assert main(args) == 0
     print(capsys.readouterr().out)
     rows = pq.read_table(out / "results.parquet").to_pylist()
-    rate = {s: sum(r["success"] for r in rows if r["selector"] == s) / 20 for s in ("ils", "oracle")}
+    rate = {
+        s: sum(r["success"] for r in rows if r["selector"] == s) / 20 for s in ("ils", "oracle")
+    }
     assert rate["oracle"] >= rate["ils"] + 0.5

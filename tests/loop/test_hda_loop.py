@@ -20,7 +20,9 @@ def nominal_window():
 def nominal_result(nominal_window):
     frames, _ = nominal_window
     spec = load_scenario("scenarios/nominal.yaml")
-    config = HdaConfig(detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features)
+    config = HdaConfig(
+        detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features
+    )
     return HdaPipeline(config).run(frames)
 
 
@@ -30,11 +32,15 @@ def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
     assert len(P) > 500
     err = np.abs(P[:, 2] - built.terrain.top_elevation(P[:, 0], P[:, 1]))
     rng = np.hypot(P[:, 0], P[:, 1])
-    print(f"\nSfM on nominal.yaml: {len(P)} points, median {np.median(err):.2f} m, p95 {np.percentile(err, 95):.2f} m")
+    print(
+        f"\nSfM on nominal.yaml: {len(P)} points, median {np.median(err):.2f} m, p95 {np.percentile(err, 95):.2f} m"
+    )
     for lo, hi in ((0, 20), (20, 50), (50, 100), (100, 300)):
         m = (rng >= lo) & (rng < hi)
         if m.any():
-            print(f"  {lo:>3}-{hi:<3} m from the ILS: n={m.sum():5d} median {np.median(err[m]):.2f} m p95 {np.percentile(err[m], 95):.2f} m")
+            print(
+                f"  {lo:>3}-{hi:<3} m from the ILS: n={m.sum():5d} median {np.median(err[m]):.2f} m p95 {np.percentile(err[m], 95):.2f} m"
+            )
     assert np.median(err) <= 0.5
 
 
@@ -51,7 +57,9 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 def _top_site_truly_safe(seed: int, detector: str) -> bool:
     spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
     frames, built = render_imaging_window(spec)
-    config = HdaConfig(detector=detector, site_finder=spec.hda.site_finder, n_orb_features=spec.hda.sfm_features)
+    config = HdaConfig(
+        detector=detector, site_finder=spec.hda.site_finder, n_orb_features=spec.hda.sfm_features
+    )
     res = HdaPipeline(config).run(frames)
     if not res.sites:
         return False
@@ -67,7 +75,9 @@ def test_labels_top_site_on_hazardous_is_truly_safe():
 def test_labels_top_site_truly_safe_for_19_of_20_seeds():
     labels = [_top_site_truly_safe(k, "labels") for k in range(20)]
     classical = [_top_site_truly_safe(k, "classical") for k in range(20)]
-    print(f"\ntop site truly safe on hazardous.yaml: labels {sum(labels)}/20, classical {sum(classical)}/20")
+    print(
+        f"\ntop site truly safe on hazardous.yaml: labels {sum(labels)}/20, classical {sum(classical)}/20"
+    )
     assert sum(labels) >= 19
 
 
@@ -80,13 +90,22 @@ def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
 
 @pytest.mark.slow
 def test_hda_lands_on_hazardous_for_9_of_10_seeds():
-    ok = [fly("scenarios/hazardous.yaml", "hda.detector=labels", f"seed={k}")["success"] for k in range(10)]
+    ok = [
+        fly("scenarios/hazardous.yaml", "hda.detector=labels", f"seed={k}")["success"]
+        for k in range(10)
+    ]
     print(f"\nHDA (labels) on hazardous.yaml: {sum(ok)}/10 landed")
     assert sum(ok) >= 9
 
 
 def test_no_frames_gives_a_reason_and_the_loop_keeps_the_ils():
-    s = fly("scenarios/benign.yaml", "hda.selector=hda", "faults.drop_frames=[0, 1, 2]", "camera.width_px=320", "camera.height_px=240")
+    s = fly(
+        "scenarios/benign.yaml",
+        "hda.selector=hda",
+        "faults.drop_frames=[0, 1, 2]",
+        "camera.width_px=320",
+        "camera.height_px=240",
+    )
     assert s["hda"]["frames"]["delivered"] == 0 and s["hda"]["reason"]
     assert s["site"]["flown_to"] == "ils" and "no_safe_site" in s["failure_modes"]
     assert any(e["event"] == "no_site" for e in s["events"])

@@ -69,7 +69,12 @@ def test_faults_run_to_the_end_and_are_recorded(tmp_path):
 
 
 def test_selection_later_than_the_budget_keeps_the_ils():
-    s = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=oracle", "faults.hda_extra_latency_s=12")
+    s = fly(
+        "scenarios/benign.yaml",
+        *SMALL_CAMERA,
+        "hda.selector=oracle",
+        "faults.hda_extra_latency_s=12",
+    )
     assert s["hda"]["within_budget"] is False
     assert any(e["event"] == "selection_late" and e["kept"] == "ils" for e in s["events"])
     assert s["site"]["flown_to"] == "ils"
@@ -81,7 +86,15 @@ def test_internal_error_exits_1_with_a_sim_error_summary(tmp_path, monkeypatch, 
 
     monkeypatch.setattr(runner, "fly", boom)
     out = tmp_path / "run"
-    code = main(["run", "scenarios/benign.yaml", "--out", str(out), *sum((["--set", o] for o in SMALL_CAMERA), [])])
+    code = main(
+        [
+            "run",
+            "scenarios/benign.yaml",
+            "--out",
+            str(out),
+            *sum((["--set", o] for o in SMALL_CAMERA), []),
+        ]
+    )
     assert code == 1
     assert "internal error" in capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
@@ -97,6 +110,11 @@ def test_oracle_diverts_off_the_boulder_on_hazardous():
 
 @pytest.mark.slow
 def test_oracle_lands_safely_on_hazardous_for_9_of_10_seeds():
-    ok = [fly("scenarios/hazardous.yaml", *SMALL_CAMERA, "hda.selector=oracle", f"seed={k}")["success"] for k in range(10)]
+    ok = [
+        fly("scenarios/hazardous.yaml", *SMALL_CAMERA, "hda.selector=oracle", f"seed={k}")[
+            "success"
+        ]
+        for k in range(10)
+    ]
     print(f"oracle on hazardous.yaml: {sum(ok)}/10 landed")
     assert sum(ok) >= 9

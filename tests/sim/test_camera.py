@@ -85,7 +85,11 @@ def test_rock_label_pixels_cover_the_projected_rock(scene):
         a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
         r = rk.diameter_m / 6
         cap = np.column_stack(
-            [rk.x_m + r * np.cos(a), rk.y_m + r * np.sin(a), np.full(12, rk.z_base_m + 0.85 * rk.height_m)]
+            [
+                rk.x_m + r * np.cos(a),
+                rk.y_m + r * np.sin(a),
+                np.full(12, rk.z_base_m + 0.85 * rk.height_m),
+            ]
         )
         uv, z_c = frame.pose.project(frame.K, cap)
         diameter_px = rk.diameter_m * frame.K[0, 0] / z_c.mean()
@@ -112,7 +116,9 @@ def test_crater_label_pixels_back_project_inside_craters(scene):
 
 def test_same_seed_gives_identical_terrain_and_image_different_seed_differs():
     def render(seed):
-        spec = small_spec("terrain.rocks.abundance_k=0.05", "terrain.craters.density_scale=1", f"seed={seed}")
+        spec = small_spec(
+            "terrain.rocks.abundance_k=0.05", "terrain.craters.density_scale=1", f"seed={seed}"
+        )
         built = build(spec)
         cam = Camera(built.world)
         img = cam.render(Physics(built.world).data, 0.0, depth=False, seg=False).rgb

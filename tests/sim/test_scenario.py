@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from sim.cli import main
 from sim.scenario import ScenarioSpec, json_schema, load_scenario
@@ -34,7 +35,9 @@ def _run_bad(tmp_path, capsys, text: str | None, *extra, name="bad.yaml"):
         ("- just\n- a list\n", "", None),  # not a mapping
     ],
 )
-def test_bad_scenario_gives_exit_2_one_line_key_and_nothing_written(tmp_path, capsys, text, key, line):
+def test_bad_scenario_gives_exit_2_one_line_key_and_nothing_written(
+    tmp_path, capsys, text, key, line
+):
     code, err, out = _run_bad(tmp_path, capsys, text)
     assert code == 2
     lines = err.strip().splitlines()
@@ -75,7 +78,9 @@ def test_bad_override_names_set_and_key(tmp_path, capsys):
 
 
 def test_overrides_are_validated_and_applied():
-    spec = load_scenario(None, ["camera.width_px=640", "terrain.placed_rocks=[{x_m: 1, y_m: 2, diameter_m: 1}]"])
+    spec = load_scenario(
+        None, ["camera.width_px=640", "terrain.placed_rocks=[{x_m: 1, y_m: 2, diameter_m: 1}]"]
+    )
     assert spec.camera.width_px == 640 and spec.terrain.placed_rocks[0].diameter_m == 1.0
     K = np.array(spec.camera.K())
     assert K[0, 0] == pytest.approx(7363.6 * 640 / 2592)
@@ -83,7 +88,7 @@ def test_overrides_are_validated_and_applied():
 
 def test_spec_is_frozen_and_hash_tracks_content():
     a = load_scenario(None)
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         a.seed = 3  # type: ignore[misc]
     assert a.sha256() == ScenarioSpec().sha256()
     assert a.sha256() != load_scenario(None, ["seed=3"]).sha256()
