@@ -284,18 +284,13 @@ def replay(path: Path, web: bool = False, port: int = 9090) -> int:
     if not path.is_file():
         raise InputError(str(path), "", "no such recording")
     if web:
-        # The viewer listens on loopback only; open http://127.0.0.1:PORT in a browser.
+        # Serve the web viewer on loopback only (a headless machine: open the printed
+        # address from a browser through an SSH tunnel).
         cmd = [
-            sys.executable,
-            "-m",
-            "rerun",
-            "--web-viewer",
-            "--bind",
-            "127.0.0.1",
-            "--web-viewer-port",
-            str(port),
-            str(path),
-        ]
+            sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
+            "--web-viewer-port", str(port), str(path),
+        ]  # fmt: skip
+        print(f"serving {path} at http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
     else:
         cmd = [sys.executable, "-m", "rerun", str(path)]
     return subprocess.call(cmd)
