@@ -111,7 +111,9 @@ class NetworkDetector:
             self.session = make_session(path, intra_op_threads, spinning)
         except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph types
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise ModelError(f"cannot load hazard model {path}: {first[:200]}; {_hint(path)}") from None
+            raise ModelError(
+                f"cannot load hazard model {path}: {first[:200]}; {_hint(path)}"
+            ) from None
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] != 3:
             shapes = [i.shape for i in inputs]
@@ -154,7 +156,11 @@ class NetworkDetector:
         """(1, 3, Hp, Wp) float32 network input of an RGB uint8 image and its unpadded size."""
         h, w = image.shape[:2]
         iw, ih = self._input_size(w, h)
-        img = image if (iw, ih) == (w, h) else cv2.resize(image, (iw, ih), interpolation=cv2.INTER_AREA)
+        img = (
+            image
+            if (iw, ih) == (w, h)
+            else cv2.resize(image, (iw, ih), interpolation=cv2.INTER_AREA)
+        )
         m = self.multiple
         ph, pw = -ih % m, -iw % m
         if ph or pw:
@@ -177,8 +183,11 @@ class NetworkDetector:
         stride_y = padded_size[1] / lh
         stride_x = padded_size[0] / lw
         crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
-        up = cv2.resize(crop, (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
-                        interpolation=cv2.INTER_LINEAR)[:ih, :iw]
+        up = cv2.resize(
+            crop,
+            (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
+            interpolation=cv2.INTER_LINEAR,
+        )[:ih, :iw]
         cls = np.argmax(up, axis=2).astype(np.uint8)
         w, h = out_size
         if (w, h) != (iw, ih):
@@ -221,8 +230,9 @@ def _median_ms(fn, warmup=3, runs=15) -> float:
     return 1000.0 * statistics.median(t)
 
 
-def bench_network(model_path=None, width: int = 1024, height: int = 768, threads: int = 2,
-                  log=print) -> dict:
+def bench_network(
+    model_path=None, width: int = 1024, height: int = 768, threads: int = 2, log=print
+) -> dict:
     """Latency of the hazard network vs the paper's architecture, same input, same runtime.
 
     Times (3 warm-ups, median of 15): the shipped network's onnxruntime run alone and the
@@ -254,12 +264,16 @@ def bench_network(model_path=None, width: int = 1024, height: int = 768, threads
     except ImportError as e:
         res["ssd_skipped"] = str(e)
     if log:
-        msg = (f"hazard network {width}x{height} (input {res['network_input'][0]}x"
-               f"{res['network_input'][1]}, {threads} threads): ORT {res['network_ort_ms']:.1f} ms, "
-               f"detect {res['network_detect_ms']:.1f} ms")
+        msg = (
+            f"hazard network {width}x{height} (input {res['network_input'][0]}x"
+            f"{res['network_input'][1]}, {threads} threads): ORT {res['network_ort_ms']:.1f} ms, "
+            f"detect {res['network_detect_ms']:.1f} ms"
+        )
         if "ssd_total_ms" in res:
-            msg += (f"; paper MNv2+SSD+FPN-lite: {res['ssd_total_ms']:.1f} ms "
-                    f"(ratio {res['ssd_over_network']:.2f})")
+            msg += (
+                f"; paper MNv2+SSD+FPN-lite: {res['ssd_total_ms']:.1f} ms "
+                f"(ratio {res['ssd_over_network']:.2f})"
+            )
         else:
             msg += f"; SSD skipped: {res['ssd_skipped']}"
         log(msg)

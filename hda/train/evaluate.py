@@ -144,6 +144,16 @@ def evaluate(data_dir, model_path=None, split="test", classical=True) -> dict:
     return res
 
 
+def _cal(record) -> str:
+    c = record.get("safe_bias_calibration") or {}
+    if not c:
+        return "not calibrated"
+    return (
+        f"val precision {c['safe_precision']:.3f} at recall {c.get('safe_recall', float('nan')):.3f}, "
+        f"target {'reached' if c.get('reached_target') else 'not reached'}"
+    )
+
+
 def _fmt(v):
     return "n/a" if v is None else f"{v:.3f}"
 
@@ -155,13 +165,24 @@ def write_card(card_dir, model_path, record: dict, metrics: dict) -> Path:
     blob = {"model": Path(model_path).name, "training": record, "metrics": metrics}
     (card_dir / "model_card.json").write_text(json.dumps(blob, indent=1))
     n, c = metrics["network"], metrics.get("classical")
-    rows = [("IoU " + L.NAMES[i], n["iou"][L.NAMES[i]], c and c["iou"][L.NAMES[i]]) for i in range(N)]
-    rows += [("safe-pixel precision", n["safe_precision"], c and c["safe_precision"]),
-             ("safe-pixel recall", n["safe_recall"], c and c["safe_recall"])]
-    rows += [(f"rock recall {k}", v, c and c["rock_recall"][k]) for k, v in n["rock_recall"].items()]
-    rows += [(f"rock recall (any hazard) {k}", v, c and c["rock_recall_any_hazard"][k])
-             for k, v in n["rock_recall_any_hazard"].items()]
-    rows += [(f"crater recall {k}", v, c and c["crater_recall"][k]) for k, v in n["crater_recall"].items()]
+    rows = [
+        ("IoU " + L.NAMES[i], n["iou"][L.NAMES[i]], c and c["iou"][L.NAMES[i]]) for i in range(N)
+    ]
+    rows += [
+        ("safe-pixel precision", n["safe_precision"], c and c["safe_precision"]),
+        ("safe-pixel recall", n["safe_recall"], c and c["safe_recall"]),
+    ]
+    rows += [
+        (f"rock recall {k}", v, c and c["rock_recall"][k]) for k, v in n["rock_recall"].items()
+    ]
+    rows += [
+        (f"rock recall (any hazard) {k}", v, c and c["rock_recall_any_hazard"][k])
+        for k, v in n["rock_recall_any_hazard"].items()
+    ]
+    rows += [
+        (f"crater recall {k}", v, c and c["crater_recall"][k])
+        for k, v in n["crater_recall"].items()
+    ]
     table = "\n".join(f"| {a} | {_fmt(b)} | {_fmt(x) if c else 'n/a'} |" for a, b, x in rows)
     rc = ", ".join(f"{k}: {v}" for k, v in n["rock_counts"].items())
     cc = ", ".join(f"{k}: {v}" for k, v in n["crater_counts"].items())
@@ -170,33 +191,34 @@ def write_card(card_dir, model_path, record: dict, metrics: dict) -> Path:
 Written by `hda.train.evaluate.write_card` (numbers from `model_card.json`).
 
 ## Model
-{record.get('architecture', '')}MobileNetV2 (width {record.get('width_multiplier')}, hand-written,
+{record.get("architecture", "")}MobileNetV2 (width {record.get("width_multiplier")}, hand-written,
 trained from scratch: no pretrained weights) + FPN-lite top-down decoder (strides 32 to 4,
-{record.get('fpn_channels')} channels, plus a stride-2 lateral), per-pixel logits for the 5
-hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get('params')}
+{record.get("fpn_channels")} channels, plus a stride-2 lateral), per-pixel logits for the 5
+hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get("params")}
 parameters. Input (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32 (dynamic).
 Input policy: the frame is resized to a 1024 px long side (the paper's policy), like the
-training images (rendered at 1024 x 768). Safe logit bias {record.get('safe_bias_calibration', {}).get('bias')}
-(chosen on the validation split: the smallest bias with safe-pixel precision >= 0.99, or the
-best reachable; stored in the ONNX metadata `safe_logit_bias`).
+training images (rendered at 1024 x 768). Safe logit bias {record.get("safe_bias_calibration", {}).get("bias")}
+(chosen on the validation split by `hda.train.train.calibrate`: the smallest bias with
+safe-pixel precision >= 0.99 that keeps a safe-pixel recall >= 0.5, else the most precise
+bias with that recall; here: {_cal(record)}; stored in the ONNX metadata `safe_logit_bias`).
 
 ## Data
 `lander dataset` renders (MuJoCo, 1024 x 768, K scaled from the paper's camera), altitude
 300 to 500 m on the 45 deg line of sight to the ILS, yaw +-15 deg, sun elevation 5 to 60
 deg and any azimuth, rock abundance k 0.02 to 0.2, crater density scale 0.5 to 2, 4
 viewpoints per terrain. Splits by terrain seed (last digit 8 val, 9 test).
-Terrain seeds: {json.dumps(record.get('terrain_seeds'))}. Training images: {record.get('train_images')}.
+Terrain seeds: {json.dumps(record.get("terrain_seeds"))}. Training images: {record.get("train_images")}.
 
 ## Training
-`{record.get('command')}`: {record.get('steps')} steps, batch {record.get('batch')}, random crops
-{record.get('crop')}, AdamW lr {record.get('lr')} (warm-up + cosine over the time budget),
-class-weighted cross-entropy (weights {[round(w, 2) for w in record.get('class_weights', [])]}) +
+`{record.get("command")}`: {record.get("steps")} steps, batch {record.get("batch")}, random crops
+{record.get("crop")}, AdamW lr {record.get("lr")} (warm-up + cosine over the time budget),
+class-weighted cross-entropy (weights {[round(w, 2) for w in record.get("class_weights", [])]}) +
 0.5 soft Dice over the hazard classes, flips / gain / gamma / blur / noise augmentation,
-torch {record.get('torch_version', '')} CPU, {record.get('threads')} thread(s):
-{record.get('train_s', 0) / 60:.1f} min. Final loss {record.get('final_loss')}. ONNX opset 17,
-onnxruntime vs torch max |diff| {record.get('onnx_max_abs_diff')}.
+torch {record.get("torch_version", "")} CPU, {record.get("threads")} thread(s):
+{record.get("train_s", 0) / 60:.1f} min. Final loss {record.get("final_loss")}. ONNX opset 17,
+onnxruntime vs torch max |diff| {record.get("onnx_max_abs_diff")}.
 
-## Quality on the test split ({metrics['images']} images, terrain seeds {metrics['terrain_seeds']})
+## Quality on the test split ({metrics["images"]} images, terrain seeds {metrics["terrain_seeds"]})
 Evaluate: `python -m hda.train.evaluate --data DIR --model {Path(model_path).name}`.
 Object counts: rocks {rc}; craters {cc}.
 
@@ -207,12 +229,23 @@ Object counts: rocks {rc}; craters {cc}.
 Targets (issue 6): safe-pixel precision >= 0.99, rock recall over 1 m >= 0.95, crater
 recall over 5 m >= 0.9, better than the classical detector on every class.
 """
+    for key, title in (
+        ("input_policy", "Input policy"),
+        ("latency", "Latency"),
+        ("notes", "Notes"),
+    ):
+        if key in record:
+            v = record[key]
+            body = v if isinstance(v, str) else "```json\n" + json.dumps(v, indent=1) + "\n```"
+            md += f"\n## {title}\n{body}\n"
     (card_dir / "MODEL_CARD.md").write_text(md)
     return card_dir / "MODEL_CARD.md"
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hda.train.evaluate", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m hda.train.evaluate", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("--data", required=True)
     ap.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
     ap.add_argument("--split", default="test")

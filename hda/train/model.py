@@ -50,7 +50,10 @@ class InvertedResidual(nn.Module):
         layers = []
         if t != 1:
             layers.append(conv_bn(cin, hidden, 1))
-        layers += [conv_bn(hidden, hidden, 3, stride, groups=hidden), conv_bn(hidden, cout, 1, act=False)]
+        layers += [
+            conv_bn(hidden, hidden, 3, stride, groups=hidden),
+            conv_bn(hidden, cout, 1, act=False),
+        ]
         self.conv = nn.Sequential(*layers)
 
     def forward(self, x):
@@ -75,7 +78,7 @@ class MobileNetV2(nn.Module):
         # Last block of each stride: 16 (s2), 24 (s4), 32 (s8), 96 (s16), 320 (s32).
         ends = []
         k = 0
-        for t, c, n, s in MNV2_SETTINGS:
+        for _t, _c, n, _s in MNV2_SETTINGS:
             k += n
             ends.append(k - 1)
         self.tap_idx = [ends[0], ends[1], ends[2], ends[4], ends[6]]
@@ -122,7 +125,7 @@ class HazardNet(nn.Module):
         x = (x - self.mean) / self.std
         f2, f4, f8, f16, f32 = self.backbone(x)
         p = self.lat[3](f32)
-        for lat, sm, f in zip(self.lat[2::-1], self.smooth[::-1], (f16, f8, f4)):
+        for lat, sm, f in zip(self.lat[2::-1], self.smooth[::-1], (f16, f8, f4), strict=False):
             p = sm(lat(f) + F.interpolate(p, size=f.shape[-2:], mode="nearest"))
         q = self.lat2(f2) + F.interpolate(self.reduce(p), size=f2.shape[-2:], mode="nearest")
         return self.head(q)

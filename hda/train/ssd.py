@@ -24,7 +24,7 @@ F = torch.nn.functional
 from hda.train.model import MEAN, STD, MobileNetV2, conv_bn  # noqa: E402
 
 N_ANCHORS = 6
-SCALES = (2.0 ** 0, 2.0 ** 0.5)
+SCALES = (2.0**0, 2.0**0.5)
 RATIOS = (1.0, 2.0, 0.5)
 
 
@@ -40,11 +40,12 @@ def make_anchors(width: int, height: int, strides=(8, 16, 32, 64, 128)) -> np.nd
         cy, cx = np.meshgrid((np.arange(ny) + 0.5) * s, (np.arange(nx) + 0.5) * s, indexing="ij")
         base = 4.0 * s
         wh = [(base * k * np.sqrt(r), base * k / np.sqrt(r)) for k in SCALES for r in RATIOS]
-        for w, h in wh:
+        for _w, _h in wh:
             pass
         cell = np.stack([cx.ravel(), cy.ravel()], 1)
         a = np.concatenate(
-            [np.concatenate([cell, np.tile([[w, h]], (len(cell), 1))], 1)[:, None] for w, h in wh], 1
+            [np.concatenate([cell, np.tile([[w, h]], (len(cell), 1))], 1)[:, None] for w, h in wh],
+            1,
         )
         out.append(a.reshape(-1, 4))
     return np.concatenate(out).astype(np.float32)
@@ -58,8 +59,10 @@ class SsdFpnLite(nn.Module):
         self.lat = nn.ModuleList([conv_bn(c, depth, 1) for c in (c8, c16, c32)])
         self.smooth = nn.ModuleList([_sep(depth) for _ in range(2)])
         self.down = nn.ModuleList(
-            [nn.Sequential(conv_bn(depth, depth, 3, 2, groups=depth), conv_bn(depth, depth, 1))
-             for _ in range(2)]
+            [
+                nn.Sequential(conv_bn(depth, depth, 3, 2, groups=depth), conv_bn(depth, depth, 1))
+                for _ in range(2)
+            ]
         )
         self.box_tower = nn.Sequential(*[_sep(depth) for _ in range(4)])
         self.cls_tower = nn.Sequential(*[_sep(depth) for _ in range(4)])
@@ -74,7 +77,9 @@ class SsdFpnLite(nn.Module):
         x = (x - self.mean) / self.std
         _, _, f8, f16, f32 = self.backbone(x)
         p5 = self.lat[2](f32)
-        p4 = self.smooth[1](self.lat[1](f16) + F.interpolate(p5, size=f16.shape[-2:], mode="nearest"))
+        p4 = self.smooth[1](
+            self.lat[1](f16) + F.interpolate(p5, size=f16.shape[-2:], mode="nearest")
+        )
         p3 = self.smooth[0](self.lat[0](f8) + F.interpolate(p4, size=f8.shape[-2:], mode="nearest"))
         p6 = self.down[0](p5)
         p7 = self.down[1](p6)
@@ -105,7 +110,9 @@ def nms(boxes: np.ndarray, scores: np.ndarray, top_k=1000, iou=0.6, keep=100):
         cls.append(np.full(k, c))
         sc.append(s[sel])
     idx, cls, sc = np.concatenate(idx), np.concatenate(cls), np.concatenate(sc)
-    kept = cv2.dnn.NMSBoxesBatched(boxes[idx].tolist(), sc.tolist(), cls.tolist(), 0.0, iou, top_k=keep)
+    kept = cv2.dnn.NMSBoxesBatched(
+        boxes[idx].tolist(), sc.tolist(), cls.tolist(), 0.0, iou, top_k=keep
+    )
     kept = np.asarray(kept, int).ravel()
     return idx[kept], cls[kept], sc[kept]
 
@@ -114,8 +121,15 @@ def export_ssd(path, width: int, height: int) -> None:
     model = SsdFpnLite().eval()
     model.anchors = torch.from_numpy(make_anchors(width, height))
     x = torch.rand(1, 3, height, width)
-    torch.onnx.export(model, (x,), str(path), input_names=["image"], output_names=["boxes", "scores"],
-                      opset_version=17, dynamo=False)
+    torch.onnx.export(
+        model,
+        (x,),
+        str(path),
+        input_names=["image"],
+        output_names=["boxes", "scores"],
+        opset_version=17,
+        dynamo=False,
+    )
 
 
 def bench_ssd(long_side_px: int, width: int, height: int, threads: int = 2) -> dict:

@@ -112,9 +112,14 @@ def export_onnx(torch, model, path, metadata: dict, opset=17) -> float:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     torch.onnx.export(
-        model, (x,), str(tmp), input_names=["image"], output_names=["logits"],
+        model,
+        (x,),
+        str(tmp),
+        input_names=["image"],
+        output_names=["logits"],
         dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "logits": {0: "n", 2: "h2", 3: "w2"}},
-        opset_version=opset, dynamo=False,
+        opset_version=opset,
+        dynamo=False,
     )
     m = onnx.load(str(tmp))
     for k, v in metadata.items():
@@ -137,39 +142,62 @@ def export_onnx(torch, model, path, metadata: dict, opset=17) -> float:
     return err
 
 
-def choose_safe_bias(model_path, data_dir, split="val", target=SAFE_PRECISION_TARGET) -> dict:
-    """Smallest safe-logit bias whose safe-pixel precision on the split reaches target."""
+def choose_safe_bias(
+    model_path, data_dir, split="val", target=SAFE_PRECISION_TARGET, min_safe_recall=0.5
+) -> dict:
+    """Safe-logit bias from a split: the smallest bias whose safe-pixel precision reaches
+    target while keeping a safe-pixel recall of at least min_safe_recall (a detector that
+    calls nothing safe leaves no landing site); when none reaches the target, the most
+    precise bias that keeps that recall."""
     from hda.network import NetworkDetector
 
     det = NetworkDetector(model_path)
     imgs, labs, _ = load_split(data_dir, split)
-    biases = np.arange(0.0, 8.01, 0.25)
+    biases = np.arange(-2.0, 8.01, 0.25)
     tp = np.zeros(len(biases))
     pp = np.zeros(len(biases))
-    haz_px = np.zeros(len(biases))
-    for img, lab in zip(imgs, labs):
+    n_safe = 0
+    for img, lab in zip(imgs, labs, strict=True):
         h, w = lab.shape
-        logits, in_size = det.logits(img)
-        x, _ = det.preprocess(img)
+        x, in_size = det.preprocess(img)
+        logits = det.session.run([det.output_name], {det.input_name: x})[0][0]
+        truth_safe = lab == L.SAFE
+        n_safe += int(truth_safe.sum())
         for j, b in enumerate(biases):
             det.safe_logit_bias = float(b)
-            cls = det.postprocess(logits, in_size, (w, h), (x.shape[3], x.shape[2]))
-            safe = cls == L.SAFE
+            safe = det.postprocess(logits, in_size, (w, h), (x.shape[3], x.shape[2])) == L.SAFE
             pp[j] += safe.sum()
-            tp[j] += (safe & (lab == L.SAFE)).sum()
-            haz_px[j] += (~safe).sum()
+            tp[j] += (safe & truth_safe).sum()
     prec = tp / np.maximum(pp, 1)
-    ok = np.flatnonzero(prec >= target)
-    j = int(ok[0]) if ok.size else int(np.argmax(prec))
+    rec = tp / max(n_safe, 1)
+    usable = rec >= min_safe_recall
+    ok = np.flatnonzero((prec >= target) & usable)
+    if ok.size:
+        j = int(ok[0])
+    elif usable.any():
+        j = int(np.flatnonzero(usable)[np.argmax(prec[usable])])
+    else:
+        j = int(np.argmax(rec))
     total = sum(lab.size for lab in labs)
     return {
         "split": split,
         "bias": float(biases[j]),
         "safe_precision": float(prec[j]),
+        "safe_recall": float(rec[j]),
         "safe_fraction": float(pp[j] / total),
         "reached_target": bool(ok.size),
-        "curve": [[float(b), float(p), float(q / total)] for b, p, q in zip(biases, prec, pp)],
+        "min_safe_recall": min_safe_recall,
+        "curve_bias_precision_recall": [
+            [float(b), float(p), float(r)] for b, p, r in zip(biases, prec, rec, strict=True)
+        ],
     }
+
+
+def calibrate(model_path, data_dir, split="val", **kw) -> dict:
+    """Choose the safe-logit bias on a split and store it in the model's metadata."""
+    cal = choose_safe_bias(model_path, data_dir, split, **kw)
+    set_metadata(model_path, {"safe_logit_bias": cal["bias"]})
+    return cal
 
 
 def set_metadata(path, updates: dict) -> None:
@@ -239,11 +267,15 @@ def train(
         losses.append(loss.item())
         step += 1
         if step % 50 == 0 or step == 1:
-            log(f"step {step} loss {np.mean(losses[-50:]):.4f} lr {opt.param_groups[0]['lr']:.2e} "
-                f"{time.perf_counter() - t0:.0f} s")
+            log(
+                f"step {step} loss {np.mean(losses[-50:]):.4f} lr {opt.param_groups[0]['lr']:.2e} "
+                f"{time.perf_counter() - t0:.0f} s"
+            )
     train_s = time.perf_counter() - t0
-    n_seeds = {s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
-               for s in ("train", "val", "test")}
+    n_seeds = {
+        s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
+        for s in ("train", "val", "test")
+    }
     meta = {
         "classes": ",".join(L.NAMES[i] for i in range(N_CLASSES)),
         "long_side_px": 1024,
@@ -254,7 +286,9 @@ def train(
         "input": "image (N,3,H,W) float32 RGB in [0,1]",
     }
     err = export_onnx(torch, model, out_path, meta)
-    log(f"exported {out_path} ({Path(out_path).stat().st_size / 1e6:.2f} MB), ORT vs torch max diff {err:.2e}")
+    log(
+        f"exported {out_path} ({Path(out_path).stat().st_size / 1e6:.2f} MB), ORT vs torch max diff {err:.2e}"
+    )
     record = {
         "data": str(data_dir),
         "terrain_seeds": n_seeds,
@@ -276,9 +310,8 @@ def train(
     }
     splits = json.loads((Path(data_dir) / "splits.json").read_text())
     if splits["val"]["images"]:
-        cal = choose_safe_bias(out_path, data_dir, "val")
-        set_metadata(out_path, {"safe_logit_bias": cal["bias"]})
-        record["safe_bias_calibration"] = {k: v for k, v in cal.items() if k != "curve"}
+        cal = calibrate(out_path, data_dir, "val")
+        record["safe_bias_calibration"] = cal
         log(f"safe logit bias {cal['bias']} (val safe precision {cal['safe_precision']:.4f})")
     torch.save(model.state_dict(), Path(out_path).with_suffix(".pt"))
     if splits["test"]["images"] and card_dir is not None:
@@ -301,35 +334,67 @@ def add_arguments(ap) -> None:
     ap.add_argument("--data", required=True, help="dataset folder written by `lander dataset`")
     ap.add_argument("--out", required=True, help="ONNX model to write")
     ap.add_argument("--steps", type=int, default=None, help="stop after this many steps")
-    ap.add_argument("--minutes", type=float, default=None,
-                    help="stop after this much training time (default 30 when --steps is absent)")
+    ap.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        help="stop after this much training time (default 30 when --steps is absent)",
+    )
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--crop", type=int, nargs=2, default=(256, 256), metavar=("W", "H"))
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--card", default=None,
-                    help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)")
-    ap.add_argument("--evaluate", action="store_true",
-                    help="only evaluate --out on the test split of --data (no training)")
+    ap.add_argument(
+        "--card",
+        default=None,
+        help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)",
+    )
+    ap.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="only evaluate --out on the test split of --data (no training)",
+    )
 
 
 def run(args) -> int:
+    """`lander train`: exit 0 when done, 2 for bad input (no dataset, no torch, bad model)."""
+    from hda.network import ModelError
+
     data = Path(args.data)
     if not (data / "splits.json").is_file():
-        print(f"error: {data}: no splits.json (make one with `lander dataset --out {data} -n N`)",
-              file=sys.stderr)
+        print(
+            f"error: {data}: no splits.json (make one with `lander dataset --out {data} -n N`)",
+            file=sys.stderr,
+        )
         return 2
-    if args.evaluate:
-        from hda.train.evaluate import evaluate
+    try:
+        if args.evaluate:
+            from hda.train.evaluate import evaluate
 
-        print(json.dumps(evaluate(data, args.out, "test"), indent=1))
-        return 0
-    minutes = args.minutes if (args.minutes or args.steps) else 30.0
-    cmd = "lander train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-    rec = train(data, args.out, args.steps, minutes, args.batch, tuple(args.crop), args.lr,
-                args.width, 64, args.threads, args.seed, args.card, cmd)
+            print(json.dumps(evaluate(data, args.out, "test"), indent=1))
+            return 0
+        minutes = args.minutes if (args.minutes or args.steps) else 30.0
+        cmd = "lander train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+        rec = train(
+            data,
+            args.out,
+            args.steps,
+            minutes,
+            args.batch,
+            tuple(args.crop),
+            args.lr,
+            args.width,
+            64,
+            args.threads,
+            args.seed,
+            args.card,
+            cmd,
+        )
+    except (ImportError, ModelError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(f"trained {rec['steps']} steps in {rec['train_s']:.0f} s -> {args.out}")
     return 0
 

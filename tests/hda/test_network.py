@@ -1,0 +1,180 @@
+"""The hazard network: the shipped model, model-file errors, a smoke training run with
+its export round trip, and the shipped model's quality on terrains in no training split."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from hda import labels as L
+from hda.network import DEFAULT_MODEL, ModelError, ModelNotFoundError, NetworkDetector
+from hda.types import Frame
+
+
+def _frame(img):
+    return Frame(img, np.eye(3), np.eye(3), np.zeros(3))
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return NetworkDetector(intra_op_threads=1)
+
+
+def test_shipped_model_runs_at_1024x768(detector):
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 20e6
+    img = np.random.default_rng(0).integers(0, 255, (768, 1024, 3), dtype=np.uint8)
+    cls = detector.detect(_frame(img))
+    assert cls.shape == (768, 1024) and cls.dtype == np.uint8
+    assert set(np.unique(cls)) <= set(L.NAMES)
+    # Other resolutions come back at their own size.
+    cls2 = detector.detect(_frame(cv2.resize(img, (1296, 972))))
+    assert cls2.shape == (972, 1296)
+    assert detector.metadata["classes"] == "safe,rock,crater,shadow,slope"
+
+
+def test_boxes_from_class_map():
+    from hda.network import class_boxes
+
+    m = np.zeros((50, 60), np.uint8)
+    m[5:10, 5:12] = L.ROCK
+    m[30:40, 30:45] = L.CRATER
+    boxes = class_boxes(m)
+    assert {(b["category_id"], tuple(b["bbox"])) for b in boxes} == {
+        (L.ROCK, (5, 5, 7, 5)),
+        (L.CRATER, (30, 30, 15, 10)),
+    }
+
+
+def test_missing_model_error(tmp_path):
+    p = tmp_path / "nope.onnx"
+    with pytest.raises(ModelNotFoundError) as e:
+        NetworkDetector(p)
+    msg = str(e.value)
+    assert str(p) in msg and "lander train" in msg and "\n" not in msg
+    assert isinstance(e.value, FileNotFoundError) and isinstance(e.value, ValueError)
+
+
+def test_corrupt_model_error(tmp_path):
+    p = tmp_path / "bad.onnx"
+    p.write_bytes(b"not an onnx model at all")
+    with pytest.raises(ModelError) as e:
+        NetworkDetector(p)
+    assert str(p) in str(e.value) and "lander train" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_wrong_classes_error(tmp_path):
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    # A 1x1 conv from 3 channels to 3 "classes": loads, but violates the 5-class contract.
+    w = helper.make_tensor("w", TensorProto.FLOAT, [3, 3, 1, 1], np.eye(3).ravel().tolist())
+    node = helper.make_node("Conv", ["image", "w"], ["logits"])
+    g = helper.make_graph(
+        [node],
+        "g",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, "h", "w"])],
+        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 3, "h", "w"])],
+        [w],
+    )
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    p = tmp_path / "three.onnx"
+    onnx.save(m, str(p))
+    with pytest.raises(ModelError, match="lander train"):
+        NetworkDetector(p)
+
+
+def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96)):
+    """Synthetic images with bright discs as 'rocks' (no rendering)."""
+    rng = np.random.default_rng(1)
+    for sub in ("images", "labels", "meta"):
+        (root / sub).mkdir(parents=True)
+    splits = {
+        "train": {"terrain_seeds": [1], "images": []},
+        "val": {"terrain_seeds": [8], "images": []},
+        "test": {"terrain_seeds": [], "images": []},
+    }
+    for k in range(n_train + n_val):
+        split = "train" if k < n_train else "val"
+        img = rng.integers(60, 120, (size[1], size[0], 3), dtype=np.uint8)
+        lab = np.zeros((size[1], size[0]), np.uint8)
+        for _ in range(6):
+            c = (int(rng.integers(8, size[0] - 8)), int(rng.integers(8, size[1] - 8)))
+            cv2.circle(img, c, 4, (230, 230, 230), -1)
+            cv2.circle(lab, c, 4, L.ROCK, -1)
+        cv2.imwrite(str(root / "images" / f"i{k}.png"), img)
+        cv2.imwrite(str(root / "labels" / f"i{k}.png"), lab)
+        (root / "meta" / f"i{k}.json").write_text(json.dumps({"id": f"i{k}", "split": split}))
+        splits[split]["images"].append(f"i{k}")
+    (root / "splits.json").write_text(json.dumps(splits))
+
+
+def test_smoke_training_and_export_round_trip(tmp_path):
+    torch = pytest.importorskip(
+        "torch", reason="training needs the train extra: pip install -e '.[train]'"
+    )
+    pytest.importorskip("onnx")
+    from hda.train.model import HazardNet
+    from hda.train.train import train
+
+    _tiny_dataset(tmp_path / "ds")
+    out = tmp_path / "m.onnx"
+    rec = train(
+        tmp_path / "ds",
+        out,
+        steps=3,
+        minutes=None,
+        batch=2,
+        crop=(64, 64),
+        threads=1,
+        log=lambda *a: None,
+    )
+    assert rec["steps"] == 3 and rec["onnx_max_abs_diff"] < 1e-4
+    # Round trip by hand: the saved torch weights against onnxruntime.
+    m = HazardNet()
+    m.load_state_dict(torch.load(out.with_suffix(".pt")))
+    m.eval()
+    x = torch.rand(1, 3, 96, 128)
+    det = NetworkDetector(out, intra_op_threads=1)
+    got = det.session.run(None, {det.input_name: x.numpy()})[0]
+    with torch.no_grad():
+        ref = m(x).numpy()
+    assert got.shape == (1, 5, 48, 64)
+    np.testing.assert_allclose(got, ref, atol=1e-4)
+    assert "safe_logit_bias" in det.metadata
+
+
+# Quality floors for the shipped model, just below what it measured on its test split
+# (hda/models/model_card.json); the set here is rendered from seeds in no training split.
+QUALITY_FLOORS = (
+    json.loads((DEFAULT_MODEL.parent / "quality_floors.json").read_text())
+    if (DEFAULT_MODEL.parent / "quality_floors.json").is_file()
+    else {}
+)
+
+
+@pytest.mark.skipif(not QUALITY_FLOORS, reason="no quality_floors.json next to the shipped model")
+def test_shipped_model_quality(tmp_path):
+    pytest.importorskip("mujoco")
+    from hda.detectors import ClassicalDetector
+    from hda.train.evaluate import evaluate_detectors, load_items
+    from sim.dataset import generate, split_of_seed
+
+    seed = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
+    assert split_of_seed(seed) == "test"
+    generate(tmp_path / "eval", 3, views_per_world=3, base_seed=seed, log=lambda *a: None)
+    res = evaluate_detectors(
+        list(load_items(tmp_path / "eval", "test")),
+        {"network": NetworkDetector(intra_op_threads=1), "classical": ClassicalDetector()},
+    )
+    net, cla = res["network"], res["classical"]
+    f = QUALITY_FLOORS
+    assert net["safe_precision"] >= f["safe_precision"], net["safe_precision"]
+    for name, floor in f["iou"].items():
+        assert net["iou"][name] >= floor, (name, net["iou"][name])
+    r = net["rock_recall"]["over_1.0m"]
+    assert r is None or r >= f["rock_recall_over_1m"], r
+    # Better than the classical baseline on the classes where it measured better.
+    for name in f.get("beats_classical", []):
+        assert net["iou"][name] > cla["iou"][name], (name, net["iou"][name], cla["iou"][name])
