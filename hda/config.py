@@ -46,7 +46,7 @@ class HdaConfig:
         shadow_fraction: ...times this fraction of the median intensity.
         edge_percentile: classical detector: local contrast above this percentile marks
             rocks and crater rims.
-        network_model: path of the ONNX model (None: the packaged hda/models/hazard.onnx).
+        network_model: path of the ONNX model (None: the packaged hda/models/hazard_mnv2.onnx).
     """
 
     detector: str = "labels"

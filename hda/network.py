@@ -9,7 +9,10 @@ Model contract (checked at load):
   read from the metadata ``output_stride``, else inferred);
 - optional metadata (ONNX metadata_props): ``classes`` (comma-separated names, must match
   hda.labels), ``long_side_px`` (input policy), ``safe_logit_bias`` (subtracted from the
-  safe score before the argmax, chosen on the validation split for safe-pixel precision).
+  safe score before the argmax, chosen on the validation split for safe-pixel precision),
+  ``hazard_dilate_px`` (pixels, at the network input scale: safe pixels this close to a
+  predicted hazard take their best hazard class; chosen on the validation split with the
+  bias; absent or 0: no dilation).
 
 Input policy: the frame is resized so that its long side is ``long_side_px`` (the paper's
 1024) with INTER_AREA, padded to a multiple of 32, run, and the class map is brought back
@@ -142,6 +145,7 @@ class NetworkDetector:
         self.long_side_px = int(long_side_px or meta.get("long_side_px", 1024))
         self.full_resolution = bool(full_resolution)
         self.safe_logit_bias = float(meta.get("safe_logit_bias", 0.0))
+        self.hazard_dilate_px = int(float(meta.get("hazard_dilate_px", 0)))
         self.multiple = int(meta.get("input_multiple", 32))
         self.last_timings_s: dict = {}
 
@@ -169,26 +173,38 @@ class NetworkDetector:
         np.multiply(np.moveaxis(img, 2, 0), np.float32(1.0 / 255.0), out=x[0], casting="unsafe")
         return x, (iw, ih)
 
+    def upsample(self, logits: np.ndarray, in_size, padded_size) -> np.ndarray:
+        """(h, w, C) float32 logits at the unpadded network input size in_size (w, h)
+        (no safe bias): the padding cropped, upsampled bilinearly by the output stride."""
+        iw, ih = in_size
+        c, lh, lw = logits.shape
+        hwc = np.ascontiguousarray(np.moveaxis(logits, 0, 2))
+        stride_y = padded_size[1] / lh
+        stride_x = padded_size[0] / lw
+        crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
+        return cv2.resize(
+            crop,
+            (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
+            interpolation=cv2.INTER_LINEAR,
+        )[:ih, :iw]
+
     def postprocess(self, logits: np.ndarray, in_size, out_size, padded_size) -> np.ndarray:
         """Class map at out_size (w, h) of (C, h', w') logits.
 
         in_size: (w, h) of the resized image; padded_size: (w, h) of the padded input.
         """
         iw, ih = in_size
-        c, lh, lw = logits.shape
-        hwc = np.ascontiguousarray(np.moveaxis(logits, 0, 2))
+        up = self.upsample(logits, in_size, padded_size)
         if self.safe_logit_bias:
-            hwc[..., L.SAFE] -= self.safe_logit_bias
-        # Output stride from the padded input: crop the padding, upsample to the net input.
-        stride_y = padded_size[1] / lh
-        stride_x = padded_size[0] / lw
-        crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
-        up = cv2.resize(
-            crop,
-            (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
-            interpolation=cv2.INTER_LINEAR,
-        )[:ih, :iw]
+            up[..., L.SAFE] -= self.safe_logit_bias
         cls = np.argmax(up, axis=2).astype(np.uint8)
+        r = self.hazard_dilate_px
+        if r > 0:
+            haz = (cls != L.SAFE).astype(np.uint8)
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            grow = (cv2.dilate(haz, k) > 0) & (haz == 0)
+            if grow.any():
+                cls[grow] = (np.argmax(up[grow][:, 1:], axis=1) + 1).astype(np.uint8)
         w, h = out_size
         if (w, h) != (iw, ih):
             cls = cv2.resize(cls, (w, h), interpolation=cv2.INTER_NEAREST)

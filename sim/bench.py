@@ -90,16 +90,11 @@ def bench_hda(args) -> int:
             cfg = HdaConfig(detector="labels", site_finder=finder, n_orb_features=n_features)
             print(f"-- site finder {finder}, {n_features} ORB features")
             print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
+    from hda.network import ModelError, bench_network
+
     try:
-        from hda.network import bench_network, default_model_path
-    except ImportError:
-        print("network: not available (hda.network missing)")
-        return 0
-    try:
-        d = bench_network(default_model_path(), width=1024, height=768)
-        for k, v in d.items():
-            print(f"  {k}: {v}")
-    except Exception as e:  # noqa: BLE001 - a bench reports what it could not measure
+        bench_network(None, width=1024, height=768, threads=2, log=print)
+    except ModelError as e:
         print(f"network bench skipped: {e}")
     return 0
 

@@ -165,7 +165,10 @@ def fly(
         # Physics: in one block high up; step by step near the ground, so that first
         # contact is caught at the physics rate.
         t0 = time.perf_counter()
-        if touch_t is None and clearance.height_m(physics.r_W) > _BLOCK_STEP_HEIGHT_M:
+        if touch_t is not None:  # landed: contacts are tracked per control step
+            physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
+            track_contacts(physics, res)
+        elif clearance.height_m(physics.r_W) > _BLOCK_STEP_HEIGHT_M:
             physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
         else:
             for _ in range(substeps):

@@ -63,6 +63,8 @@ class Physics:
         self.propellant_used_kg = 0.0
         self.fuel_exhausted = False
         self._body = world.lander_body
+        self._engine = world.engine_actuator
+        self._torque_idx = np.array(world.torque_actuators)
         self._inertia_per_kg = world.inertia_per_kg.copy()
         ap = world.spec.approach
         yaw = math.radians(ap.yaw_deg)
@@ -94,10 +96,9 @@ class Physics:
             burn = self.propellant_kg
             self.fuel_exhausted = True
         tau = np.nan_to_num(np.asarray(torque_B_Nm, float), nan=0.0)
-        tau = np.clip(tau, -self.torque_max_Nm, self.torque_max_Nm)
-        w = self.world
-        self.data.ctrl[w.engine_actuator] = actual
-        self.data.ctrl[list(w.torque_actuators)] = tau
+        np.clip(tau, -self.torque_max_Nm, self.torque_max_Nm, out=tau)
+        self.data.ctrl[self._engine] = actual
+        self.data.ctrl[self._torque_idx] = tau
         mujoco.mj_step(self.model, self.data, n_steps)
         self.thrust_N = actual
         self.propellant_kg -= burn

@@ -30,6 +30,7 @@ PLOTS = ("altitude", "speed", "fuel", "throttle", "tilt")
 _TERRAIN_MESH_POSTING_M = 1.0  # decimated for the 3D view
 _ROCK_LOG_MIN_D_M = 0.3
 _ROCK_LOG_MAX = 5000
+_TRACK_EVERY = 5  # state records per re-log of the flown trajectory
 
 
 def blueprint() -> rrb.Blueprint:
@@ -211,7 +212,8 @@ class Recorder:
             rr.Transform3D(translation=r, quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])),
         )
         self._track.append(r)
-        rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
+        if len(self._track) % _TRACK_EVERY == 1:  # the whole strip: log it now and then
+            rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
         plan = getattr(controller, "plan", None)
         if plan is not None and plan is not self._last_plan and plan.ok:
             self._last_plan = plan
@@ -227,6 +229,9 @@ class Recorder:
 
     def close(self) -> Path:
         """Flush, close and move the file to its final name."""
+        if self._track:
+            rec = self.rec
+            rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
         self.rec.flush()
         self.rec.disconnect()
         os.replace(self.tmp, self.path)

@@ -42,6 +42,33 @@ def load_split(data_dir, split: str):
     return imgs, labs, metas
 
 
+def scan_new(data_dir, split: str, known: set):
+    """Images of a split that are on disk (meta written last, atomically) and not in known:
+    lets training pick up images that `lander dataset` is still rendering."""
+    data = Path(data_dir)
+    imgs, labs, ids = [], [], []
+    for mp in sorted((data / "meta").glob("s*.json")):
+        i = mp.stem
+        if i in known:
+            continue
+        try:
+            m = json.loads(mp.read_text())
+        except (OSError, ValueError):
+            continue
+        if m.get("split") != split:
+            known.add(i)
+            continue
+        img = cv2.imread(str(data / "images" / f"{i}.png"))
+        lab = cv2.imread(str(data / "labels" / f"{i}.png"), cv2.IMREAD_UNCHANGED)
+        if img is None or lab is None:
+            continue
+        known.add(i)
+        imgs.append(img[..., ::-1].copy())
+        labs.append(lab)
+        ids.append(i)
+    return imgs, labs, ids
+
+
 def class_weights(labels, power=0.5, max_w=10.0) -> np.ndarray:
     """(freq_median / freq) ** power, clipped: rare hazard classes weigh more."""
     counts = np.zeros(N_CLASSES)
@@ -53,12 +80,17 @@ def class_weights(labels, power=0.5, max_w=10.0) -> np.ndarray:
 
 
 class CropSampler:
-    """Random crops with photometric augmentation (gain, gamma, blur, noise) and flips."""
+    """Random crops with photometric augmentation (gain, gamma, blur, noise), flips and
+    90 deg rotations (square crops; the label rotates with the image)."""
 
     def __init__(self, imgs, labs, crop=(256, 256), seed=0):
         self.imgs, self.labs = imgs, labs
         self.ch, self.cw = crop[1], crop[0]
         self.rng = np.random.default_rng(seed)
+
+    def add(self, imgs, labs):
+        self.imgs = list(self.imgs) + list(imgs)
+        self.labs = list(self.labs) + list(labs)
 
     def sample(self, batch: int):
         r = self.rng
@@ -73,6 +105,12 @@ class CropSampler:
             lb = lab[y0 : y0 + self.ch, x0 : x0 + self.cw]
             if r.random() < 0.5:
                 im, lb = im[:, ::-1], lb[:, ::-1]
+            if r.random() < 0.5:
+                im, lb = im[::-1], lb[::-1]
+            if self.ch == self.cw:
+                k90 = int(r.integers(4))
+                if k90:
+                    im, lb = np.rot90(im, k90), np.rot90(lb, k90)
             if r.random() < 0.3:
                 s = float(r.uniform(0.3, 1.0))
                 im = cv2.GaussianBlur(np.ascontiguousarray(im), (0, 0), s)
@@ -83,7 +121,10 @@ class CropSampler:
         return xs, ys
 
 
-def make_loss(torch, weights):
+def make_loss(torch, weights, safe_w=1.0, hazard_w=3.0, gamma=2.0):
+    """Class-weighted CE + 0.5 soft Dice over the hazard classes + safe_w x a focal binary
+    safe-vs-hazard term in which hazard pixels weigh hazard_w (calling a hazard safe is the
+    costly error: it is what lowers safe-pixel precision)."""
     F = torch.nn.functional
     w = torch.tensor(weights, dtype=torch.float32)
 
@@ -97,7 +138,17 @@ def make_loss(torch, weights):
         inter = (p * oh).sum((0, 2, 3))
         den = p.sum((0, 2, 3)) + oh.sum((0, 2, 3))
         dice = 1 - (2 * inter + 1) / (den + 1)
-        return ce + 0.5 * dice[1:].mean()
+        loss = ce + 0.5 * dice[1:].mean()
+        if safe_w:
+            lse = torch.logsumexp(logits, 1)
+            log_ps = logits[:, 0] - lse
+            log_ph = torch.logsumexp(logits[:, 1:], 1) - lse
+            haz = (t != L.SAFE).float()
+            ps = log_ps.exp()
+            wpx = haz * hazard_w + (1 - haz)
+            bce = -(haz * hazard_w * ps**gamma * log_ph + (1 - haz) * (1 - ps) ** gamma * log_ps)
+            loss = loss + safe_w * bce.sum() / wpx.sum()
+        return loss
 
     return loss_fn
 
@@ -143,19 +194,26 @@ def export_onnx(torch, model, path, metadata: dict, opset=17) -> float:
 
 
 def choose_safe_bias(
-    model_path, data_dir, split="val", target=SAFE_PRECISION_TARGET, min_safe_recall=0.5
+    model_path,
+    data_dir,
+    split="val",
+    target=SAFE_PRECISION_TARGET,
+    min_safe_recall=0.5,
+    dilations=(0, 1, 2, 3, 4, 6),
 ) -> dict:
-    """Safe-logit bias from a split: the smallest bias whose safe-pixel precision reaches
-    target while keeping a safe-pixel recall of at least min_safe_recall (a detector that
-    calls nothing safe leaves no landing site); when none reaches the target, the most
-    precise bias that keeps that recall."""
+    """Safe-logit bias and hazard dilation (`NetworkDetector.hazard_dilate_px`) from a
+    split: of the pairs whose safe-pixel precision reaches target while keeping a
+    safe-pixel recall of at least min_safe_recall (a detector that calls nothing safe
+    leaves no landing site), the one with the highest recall; when none reaches the
+    target, the most precise pair that keeps that recall."""
     from hda.network import NetworkDetector
 
     det = NetworkDetector(model_path)
     imgs, labs, _ = load_split(data_dir, split)
     biases = np.arange(-2.0, 8.01, 0.25)
-    tp = np.zeros(len(biases))
-    pp = np.zeros(len(biases))
+    dil = list(dilations)
+    tp = np.zeros((len(dil), len(biases)))
+    pp = np.zeros((len(dil), len(biases)))
     n_safe = 0
     for img, lab in zip(imgs, labs, strict=True):
         h, w = lab.shape
@@ -163,32 +221,47 @@ def choose_safe_bias(
         logits = det.session.run([det.output_name], {det.input_name: x})[0][0]
         truth_safe = lab == L.SAFE
         n_safe += int(truth_safe.sum())
+        up = det.upsample(logits, in_size, (x.shape[3], x.shape[2]))
+        # Safe where the safe logit minus the bias wins the argmax (ties go to safe).
+        margin = up[..., L.SAFE] - up[..., 1:].max(axis=2)
         for j, b in enumerate(biases):
-            det.safe_logit_bias = float(b)
-            safe = det.postprocess(logits, in_size, (w, h), (x.shape[3], x.shape[2])) == L.SAFE
-            pp[j] += safe.sum()
-            tp[j] += (safe & truth_safe).sum()
+            haz = (margin < b).astype(np.uint8)
+            for di, d in enumerate(dil):
+                if d > 0:
+                    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
+                    hz = cv2.dilate(haz, k)
+                else:
+                    hz = haz
+                if hz.shape != (h, w):
+                    hz = cv2.resize(hz, (w, h), interpolation=cv2.INTER_NEAREST)
+                safe = hz == 0
+                pp[di, j] += safe.sum()
+                tp[di, j] += (safe & truth_safe).sum()
     prec = tp / np.maximum(pp, 1)
     rec = tp / max(n_safe, 1)
     usable = rec >= min_safe_recall
-    ok = np.flatnonzero((prec >= target) & usable)
-    if ok.size:
-        j = int(ok[0])
+    ok = (prec >= target) & usable
+    if ok.any():
+        flat = int(np.argmax(np.where(ok, rec, -1.0)))
     elif usable.any():
-        j = int(np.flatnonzero(usable)[np.argmax(prec[usable])])
+        flat = int(np.argmax(np.where(usable, prec, -1.0)))
     else:
-        j = int(np.argmax(rec))
+        flat = int(np.argmax(rec))
+    di, j = np.unravel_index(flat, rec.shape)
     total = sum(lab.size for lab in labs)
     return {
         "split": split,
         "bias": float(biases[j]),
-        "safe_precision": float(prec[j]),
-        "safe_recall": float(rec[j]),
-        "safe_fraction": float(pp[j] / total),
-        "reached_target": bool(ok.size),
+        "hazard_dilate_px": int(dil[di]),
+        "safe_precision": float(prec[di, j]),
+        "safe_recall": float(rec[di, j]),
+        "safe_fraction": float(pp[di, j] / total),
+        "reached_target": bool(ok.any()),
         "min_safe_recall": min_safe_recall,
-        "curve_bias_precision_recall": [
-            [float(b), float(p), float(r)] for b, p, r in zip(biases, prec, rec, strict=True)
+        "curve_dilation_bias_precision_recall": [
+            [int(d), float(b), float(prec[a, k]), float(rec[a, k])]
+            for a, d in enumerate(dil)
+            for k, b in enumerate(biases)
         ],
     }
 
@@ -196,7 +269,9 @@ def choose_safe_bias(
 def calibrate(model_path, data_dir, split="val", **kw) -> dict:
     """Choose the safe-logit bias on a split and store it in the model's metadata."""
     cal = choose_safe_bias(model_path, data_dir, split, **kw)
-    set_metadata(model_path, {"safe_logit_bias": cal["bias"]})
+    set_metadata(
+        model_path, {"safe_logit_bias": cal["bias"], "hazard_dilate_px": cal["hazard_dilate_px"]}
+    )
     return cal
 
 
@@ -230,8 +305,16 @@ def train(
     card_dir=None,
     command: str = "",
     log=print,
+    init=None,
+    refresh_every: int = 0,
+    safe_w: float = 1.0,
+    hazard_w: float = 3.0,
 ) -> dict:
-    """Train, export, calibrate, evaluate; returns the training record (also in the card)."""
+    """Train, export, calibrate, evaluate; returns the training record (also in the card).
+
+    init: a state dict (.pt) to start from (fine-tuning); refresh_every: every so many
+    steps, add the training images that appeared in data_dir/meta since the start (a
+    dataset still being rendered); safe_w, hazard_w: the binary safe-vs-hazard term."""
     torch = require_torch()
     torch.set_num_threads(int(threads))
     torch.manual_seed(seed)
@@ -242,10 +325,15 @@ def train(
         raise ValueError(f"{data_dir}: no training images (splits.json 'train' is empty)")
     weights = class_weights(labs)
     log(f"train images {len(imgs)}, class weights {np.round(weights, 2).tolist()}")
+    known = {m["id"] for m in metas if "id" in m}
+    train_ids: list = []
     sampler = CropSampler(imgs, labs, crop, seed)
     model = HazardNet(N_CLASSES, width, fpn_ch)
+    if init:
+        model.load_state_dict(torch.load(str(init)))
+        log(f"initialised from {init}")
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    loss_fn = make_loss(torch, weights)
+    loss_fn = make_loss(torch, weights, safe_w, hazard_w)
     budget_s = minutes * 60.0 if minutes else None
     t0 = time.perf_counter()
     step, losses = 0, []
@@ -258,6 +346,12 @@ def train(
         f = min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
         for g in opt.param_groups:
             g["lr"] = lr * max(f, 0.02)
+        if refresh_every and step and step % refresh_every == 0:
+            ni, nl, nid = scan_new(data_dir, "train", known)
+            if ni:
+                sampler.add(ni, nl)
+                train_ids += nid
+                log(f"step {step}: +{len(ni)} training images ({len(sampler.imgs)} in all)")
         model.train()
         x, y = sampler.sample(batch)
         loss = loss_fn(model(torch.from_numpy(x)), torch.from_numpy(y))
@@ -276,6 +370,8 @@ def train(
         s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
         for s in ("train", "val", "test")
     }
+    n_seeds["train"] = sorted({int(m["terrain_seed"]) for m in metas if "terrain_seed" in m}
+                              | {int(i[1:7]) for i in train_ids if i[1:7].isdigit()}) or n_seeds["train"]
     meta = {
         "classes": ",".join(L.NAMES[i] for i in range(N_CLASSES)),
         "long_side_px": 1024,
@@ -283,6 +379,7 @@ def train(
         "input_multiple": 32,
         "architecture": f"MobileNetV2 w{width} + FPN-lite (ch {fpn_ch}) segmentation, stride 2",
         "safe_logit_bias": 0.0,
+        "hazard_dilate_px": 0,
         "input": "image (N,3,H,W) float32 RGB in [0,1]",
     }
     err = export_onnx(torch, model, out_path, meta)
@@ -292,7 +389,12 @@ def train(
     record = {
         "data": str(data_dir),
         "terrain_seeds": n_seeds,
-        "train_images": len(imgs),
+        "train_images": len(sampler.imgs),
+        "init": str(init) if init else None,
+        "loss": (
+            f"class-weighted cross-entropy + 0.5 soft Dice over the hazard classes + {safe_w} x "
+            f"focal (gamma 2) binary safe-vs-hazard cross-entropy with hazard pixels weighted {hazard_w}"
+        ),
         "steps": step,
         "batch": batch,
         "crop": list(crop),
@@ -303,6 +405,7 @@ def train(
         "train_s": train_s,
         "final_loss": float(np.mean(losses[-50:])) if losses else None,
         "class_weights": weights.tolist(),
+        "augmentation": "random crops, horizontal and vertical flips, 90 deg rotations, gain, gamma, blur, noise",
         "params": int(sum(p.numel() for p in model.parameters())),
         "onnx_max_abs_diff": err,
         "torch_version": torch.__version__,
@@ -346,6 +449,15 @@ def add_arguments(ap) -> None:
     ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", default=None, help="state dict (.pt) to start from (fine-tune)")
+    ap.add_argument(
+        "--refresh-every",
+        type=int,
+        default=0,
+        help="every N steps add training images rendered since the start (0: never)",
+    )
+    ap.add_argument("--safe-weight", type=float, default=1.0, help="binary safe-vs-hazard term")
+    ap.add_argument("--hazard-weight", type=float, default=3.0, help="hazard pixels in that term")
     ap.add_argument(
         "--card",
         default=None,
@@ -391,6 +503,10 @@ def run(args) -> int:
             args.seed,
             args.card,
             cmd,
+            init=args.init,
+            refresh_every=args.refresh_every,
+            safe_w=args.safe_weight,
+            hazard_w=args.hazard_weight,
         )
     except (ImportError, ModelError) as e:
         print(f"error: {e}", file=sys.stderr)
