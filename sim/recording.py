@@ -293,7 +293,7 @@ def replay(path: Path, web: bool = False, port: int = 9090) -> int:
         # address from a browser through an SSH tunnel).
         cmd = [
             sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
-            "--web-viewer-port", str(port), str(path),
+            "--web-viewer-port", str(port), "--port", "0", str(path),
         ]  # fmt: skip
         print(f"serving {path} at http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
     else:

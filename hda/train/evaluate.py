@@ -154,6 +154,12 @@ def _cal(record) -> str:
     )
 
 
+def _init(record) -> str:
+    if not record.get("init"):
+        return "from random initialisation, "
+    return f"starting from the weights `{record['init']}` ({record.get('init_note', 'fine-tuned')}), "
+
+
 def _fmt(v):
     return "n/a" if v is None else f"{v:.3f}"
 
@@ -197,10 +203,12 @@ trained from scratch: no pretrained weights) + FPN-lite top-down decoder (stride
 hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get("params")}
 parameters. Input (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32 (dynamic).
 Input policy: the frame is resized to a 1024 px long side (the paper's policy), like the
-training images (rendered at 1024 x 768). Safe logit bias {record.get("safe_bias_calibration", {}).get("bias")}
-(chosen on the validation split by `hda.train.train.calibrate`: the smallest bias with
-safe-pixel precision >= 0.99 that keeps a safe-pixel recall >= 0.5, else the most precise
-bias with that recall; here: {_cal(record)}; stored in the ONNX metadata `safe_logit_bias`).
+training images (rendered at 1024 x 768). Safe logit bias {record.get("safe_bias_calibration", {}).get("bias")},
+hazard dilation {record.get("safe_bias_calibration", {}).get("hazard_dilate_px", 0)} px
+(chosen on the validation split by `hda.train.train.calibrate`: of the bias / dilation pairs
+with safe-pixel precision >= 0.99 that keep a safe-pixel recall >= 0.5 the one with the
+highest recall, else the most precise pair with that recall; here: {_cal(record)}; stored
+in the ONNX metadata `safe_logit_bias`, `hazard_dilate_px`).
 
 ## Data
 `lander dataset` renders (MuJoCo, 1024 x 768, K scaled from the paper's camera), altitude
@@ -212,8 +220,9 @@ Terrain seeds: {json.dumps(record.get("terrain_seeds"))}. Training images: {reco
 ## Training
 `{record.get("command")}`: {record.get("steps")} steps, batch {record.get("batch")}, random crops
 {record.get("crop")}, AdamW lr {record.get("lr")} (warm-up + cosine over the time budget),
-class-weighted cross-entropy (weights {[round(w, 2) for w in record.get("class_weights", [])]}) +
-0.5 soft Dice over the hazard classes, flips / gain / gamma / blur / noise augmentation,
+{_init(record)}{record.get("loss", "class-weighted cross-entropy + 0.5 soft Dice over the hazard classes")}
+(class weights {[round(w, 2) for w in record.get("class_weights", [])]}),
+augmentation: {record.get("augmentation", "flips / gain / gamma / blur / noise")},
 torch {record.get("torch_version", "")} CPU, {record.get("threads")} thread(s):
 {record.get("train_s", 0) / 60:.1f} min. Final loss {record.get("final_loss")}. ONNX opset 17,
 onnxruntime vs torch max |diff| {record.get("onnx_max_abs_diff")}.

@@ -1,6 +1,8 @@
 """`lander render` and `lander replay --web`."""
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -33,7 +35,8 @@ def test_replay_web_serves_on_loopback(benign_recorded, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     cmd = [sys.executable, "-m", "sim.cli", "replay", str(out / "run.rrd"), "--web", "--port", str(port)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # Its own process group: the rerun binary it starts must go when the test ends.
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -45,5 +48,5 @@ def test_replay_web_serves_on_loopback(benign_recorded, tmp_path):
         else:
             raise AssertionError("the web viewer never listened")
     finally:
-        proc.terminate()
+        os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(10)
