@@ -222,13 +222,7 @@ def generate(
         var = _variation(seed)
         spec = _spec_for(base, seed, var, size=size)
         built = build(spec)
-        labeller = TruthLabeller(
-            built.terrain,
-            spec.lighting.sun_elevation_deg,
-            spec.lighting.sun_azimuth_deg,
-            spec.success.max_slope_deg,
-            spec.lighting.shadows,
-        )
+        labeller = TruthLabeller.for_scenario(built.terrain, spec)
         camera = Camera(built.world)
         try:
             for img_id, vp in zip(ids, vps, strict=False):

@@ -72,6 +72,17 @@ class TruthLabeller:
             terrain.rock_h_m >= LABEL_MIN_ROCK_HEIGHT_M if len(terrain.rocks) else np.zeros(0, bool)
         )
 
+    @classmethod
+    def for_scenario(cls, terrain: Terrain, spec) -> TruthLabeller:
+        """The labeller of a scenario's sun, slope tolerance and shadow setting."""
+        return cls(
+            terrain,
+            spec.lighting.sun_elevation_deg,
+            spec.lighting.sun_azimuth_deg,
+            spec.success.max_slope_deg,
+            spec.lighting.shadows,
+        )
+
     def label(self, frame: RenderedFrame, rock_geom_to_rock: dict[int, int]) -> np.ndarray:
         """The (H, W) uint8 label image of a frame rendered with depth and segmentation."""
         grid = self.terrain.fine

@@ -38,6 +38,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from sim.atomic import atomic_write_bytes, atomic_write_json  # noqa: F401 - re-exported
 from sim.errors import InputError
 from sim.executors import make_executor
 from sim.scenario import ScenarioSpec
@@ -325,24 +326,6 @@ def comparable_record(record: dict) -> dict:
 
 
 # --------------------------------------------------------------------------- files
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that readers see either the old file or the whole new one."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    """`atomic_write_bytes` of indented, key-sorted JSON."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
 def run_name(selector: str | None, run_index: int) -> str:

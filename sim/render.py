@@ -51,13 +51,7 @@ def render_first_frame(spec: ScenarioSpec, out_dir: Path) -> Path:
         frame = camera.render(physics.data, t_s=physics.time_s)
     finally:
         camera.close()
-    labeller = TruthLabeller(
-        built.terrain,
-        spec.lighting.sun_elevation_deg,
-        spec.lighting.sun_azimuth_deg,
-        spec.success.max_slope_deg,
-        spec.lighting.shadows,
-    )
+    labeller = TruthLabeller.for_scenario(built.terrain, spec)
     label = labeller.label(frame, built.world.rock_geom_to_rock)
     meta = {
         "scenario": spec.name,

@@ -312,7 +312,8 @@ def write_report(out_dir: str | Path) -> Path:
     Raises:
         InputError: when ``out_dir`` holds no campaign.
     """
-    from sim.montecarlo import atomic_write_bytes, load_campaign  # local: avoids an import cycle
+    from sim.atomic import atomic_write_bytes
+    from sim.montecarlo import load_campaign  # local: avoids an import cycle
 
     out_dir = Path(out_dir)
     meta, records = load_campaign(out_dir)

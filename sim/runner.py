@@ -7,10 +7,7 @@ and ``run.rrd`` atomically and turns an internal error into a ``sim_error`` summ
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 import time
 import traceback
 from dataclasses import replace
@@ -21,6 +18,7 @@ import numpy as np
 from guidance.controller import Controller
 from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.vehicle import VehicleParams
+from sim.atomic import atomic_write_json
 from sim.build import build
 from sim.camera import Camera
 from sim.judge import judge
@@ -113,13 +111,7 @@ def run_one(
     renderer_s = time.perf_counter() - t0
     labeller = None
     if camera is not None:
-        labeller = TruthLabeller(
-            built.terrain,
-            spec.lighting.sun_elevation_deg,
-            spec.lighting.sun_azimuth_deg,
-            spec.success.max_slope_deg,
-            spec.lighting.shadows,
-        )
+        labeller = TruthLabeller.for_scenario(built.terrain, spec)
     selector = make_selector(spec, built.terrain)
     vehicle = vehicle_params(spec)
     planner = DivertPlanner(
@@ -292,22 +284,6 @@ def error_summary(spec: ScenarioSpec, run_index: int, exc: BaseException) -> dic
     }
 
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON to a temporary file beside ``path``, then rename it into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def run_cli(spec: ScenarioSpec, out_dir: Path, scenario_file: str | None = None) -> dict:
     """`lander run`: fly, then write ``summary.json`` (and ``run.rrd``) into ``out_dir``.
 
@@ -318,11 +294,11 @@ def run_cli(spec: ScenarioSpec, out_dir: Path, scenario_file: str | None = None)
     try:
         summary = run_one(spec, 0, out_dir)
     except Exception as exc:
-        write_json_atomic(out_dir / "summary.json", error_summary(spec, 0, exc))
+        atomic_write_json(out_dir / "summary.json", error_summary(spec, 0, exc))
         raise
     if scenario_file:
         summary["scenario"]["file"] = str(scenario_file)
-    write_json_atomic(out_dir / "summary.json", summary)
+    atomic_write_json(out_dir / "summary.json", summary)
     return summary
 
 

@@ -28,13 +28,7 @@ def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:
     physics = Physics(built.world)
     nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
     cam = Camera(built.world)
-    lab = TruthLabeller(
-        built.terrain,
-        spec.lighting.sun_elevation_deg,
-        spec.lighting.sun_azimuth_deg,
-        spec.success.max_slope_deg,
-        spec.lighting.shadows,
-    )
+    lab = TruthLabeller.for_scenario(built.terrain, spec)
     R_BC, r_BC = camera_mount(physics, cam)
     att = AttitudeController(vehicle_params(spec))
     frames = []
