@@ -16,3 +16,10 @@ camera:
 hda:
   selector: hda
   detector: labels
+# Monte Carlo (`lander mc`) draws these per run; a single `lander run` flies the nominal.
+dispersions:
+  terrain_seed: per_run
+  position_sigma_m: [5.0, 5.0, 5.0]
+  velocity_sigma_mps: [0.2, 0.2, 0.2]
+  nav_position_bias_sigma_m: 0.3
+  sun_azimuth_deg: [70.0, 110.0]
