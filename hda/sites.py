@@ -22,7 +22,7 @@ class SiteFinder(Protocol):
 
 
 class QuadtreeFinder:
-    """The paper's quadtree decomposition of the hazard mask.
+    """The paper's quadtree decomposition of the hazard mask, on a few shifted grids.
 
     A cell is split into four (halving width and height, so cells keep the image's
     aspect ratio, which roughly matches the along-track foreshortening of a 45 deg view)
@@ -30,12 +30,20 @@ class QuadtreeFinder:
     whose smaller side is at least min_size_px are candidates. Homogeneity is an O(1)
     lookup in the integral image of the mask.
 
+    A single quadtree only finds free cells aligned to its grid: on a 1024 px image a
+    VFDE-sized free area must fill a whole 64 x 48 px quadrant. The decomposition is
+    therefore repeated on grids shifted by fractions of the image (``shifts`` per axis,
+    a few milliseconds each) and the free cells of all of them are pooled, a cell whose
+    centre lies inside an already kept one being dropped.
+
     Args:
         min_cell_px: cells are not split below this side.
+        shifts: grid offsets per axis (1: the paper's single quadtree).
     """
 
-    def __init__(self, min_cell_px: int = 8):
+    def __init__(self, min_cell_px: int = 8, shifts: int = 4):
         self.min_cell_px = int(min_cell_px)
+        self.shifts = max(1, int(shifts))
 
     def decompose(self, mask: np.ndarray) -> list[tuple[int, int, int, int, bool]]:
         """Leaf cells (x0, y0, w, h, free) of the quadtree of a hazard mask."""
@@ -59,18 +67,33 @@ class QuadtreeFinder:
 
     def find(self, mask, min_size_px, cells_out=None):
         """Free quadtree leaves of smaller side >= min_size_px, largest area first."""
-        cells = self.decompose(np.asarray(mask, bool))
+        mask = np.asarray(mask, bool)
+        h, w = mask.shape
+        cells = self.decompose(mask)
         if cells_out is not None:
-            cells_out.extend(cells)
-        out = [
+            cells_out.extend(cells)  # the paper's (unshifted) tree, for the recording
+        free = [c for c in cells if c[4] and min(c[2], c[3]) >= min_size_px]
+        for k in range(1, self.shifts**2):
+            # Shift the root by fractions of a 1/16-image cell; the part of the image
+            # cut off by the shift is simply not searched in this grid.
+            ox = (k % self.shifts) * w // (16 * self.shifts)
+            oy = (k // self.shifts) * h // (16 * self.shifts)
+            for x0, y0, cw, ch, ok in self.decompose(mask[oy:, ox:]):
+                if ok and min(cw, ch) >= min_size_px:
+                    free.append((x0 + ox, y0 + oy, cw, ch, True))
+        free.sort(key=lambda c: -c[2] * c[3])
+        kept = []
+        for x0, y0, cw, ch, _ in free:
+            cu, cv = x0 + (cw - 1) / 2, y0 + (ch - 1) / 2
+            if any(bx <= cu < bx + bw and by <= cv < by + bh for bx, by, bw, bh in kept):
+                continue
+            kept.append((x0, y0, cw, ch))
+        return [
             Candidate(
                 (x0 + (cw - 1) / 2, y0 + (ch - 1) / 2), float(min(cw, ch)), "box", (x0, y0, cw, ch)
             )
-            for x0, y0, cw, ch, free in cells
-            if free and min(cw, ch) >= min_size_px
+            for x0, y0, cw, ch in kept
         ]
-        out.sort(key=lambda c: -c.box_px[2] * c.box_px[3])
-        return out
 
 
 class DistanceTransformFinder:
