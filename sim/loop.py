@@ -35,7 +35,7 @@ from sim.selectors import Selection
 _UP = np.array([0.0, 0.0, 1.0])
 # Above this height over the ground nothing can touch it within one control step, so
 # the physics steps a whole control period in one call.
-_BLOCK_STEP_HEIGHT_M = 5.0
+_BLOCK_STEP_HEIGHT_M = 3.0
 
 
 @dataclass
@@ -166,11 +166,15 @@ def fly(
         # contact is caught at the physics rate.
         t0 = time.perf_counter()
         if touch_t is not None:  # landed: contacts are tracked per control step
+            physics.enable_contacts(True)
             physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
             track_contacts(physics, res)
         elif clearance.height_m(physics.r_W) > _BLOCK_STEP_HEIGHT_M:
+            # Nothing can touch the ground: skip collision detection too (most of a step).
+            physics.enable_contacts(False)
             physics.step(cmd.thrust_N, cmd.torque_B_Nm, substeps)
         else:
+            physics.enable_contacts(True)
             for _ in range(substeps):
                 physics.step(cmd.thrust_N, cmd.torque_B_Nm)
                 if touch_t is None and physics.data.ncon and _touching(physics):

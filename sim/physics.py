@@ -107,6 +107,14 @@ class Physics:
         if abs(mass_kg - self.mass_kg) >= _MASS_UPDATE_KG or self.fuel_exhausted:
             self._set_mass(mass_kg)
 
+    def enable_contacts(self, enabled: bool) -> None:
+        """Switch collision detection on or off (off only where nothing can touch)."""
+        flag = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        if enabled:
+            self.model.opt.disableflags &= ~flag
+        else:
+            self.model.opt.disableflags |= flag
+
     def _set_mass(self, mass_kg: float) -> None:
         # Without mj_setConst a free body keeps its old mass matrix (FIELD-NOTES section 1).
         # mj_setConst costs ~70 us with this model, so it runs only when the mass moved.
