@@ -125,6 +125,7 @@ def run_one(
     )
     recorder = NullRecorder()
     if spec.sim.record and out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
         recorder = Recorder(
             Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz
         )

@@ -7,14 +7,7 @@ import pytest
 
 from sim.cli import main
 
-LOW_RES = [
-    "--set",
-    "camera.width_px=320",
-    "--set",
-    "camera.height_px=240",
-    "--set",
-    "sim.record=false",
-]
+LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
 
 
 def test_six_run_benign_campaign(tmp_path, capsys):
@@ -37,6 +30,7 @@ def test_six_run_benign_campaign(tmp_path, capsys):
     assert "95 %" in printed or "Wilson" in printed
     records = sorted(out.glob("runs/*.json"))
     assert len(records) == 6
+    assert len(list(out.glob("runs/*/run.rrd"))) == 6  # every run recorded for replay
     assert all("sim_error" not in json.loads(p.read_text())["failure_modes"] for p in records)
     assert pq.read_table(out / "results.parquet").num_rows == 6
     html = (out / "report.html").read_text()
