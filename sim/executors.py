@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -52,6 +53,17 @@ def describe(workers: int = 1, scheduler: str | None = None, dask_local: int | N
     if workers == 0:
         return "in-process"
     return f"{workers} local worker process{'es' if workers != 1 else ''}"
+
+
+# Libraries that start a thread per core on their own: Mesa's llvmpipe rasteriser, BLAS,
+# OpenMP. With several workers on a machine of as many cores they only fight each other.
+_THREAD_ENV = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_core_per_worker() -> None:
+    """Worker initializer: one thread per library, so K workers use K cores, not K^2."""
+    for name in _THREAD_ENV:
+        os.environ.setdefault(name, "1")
 
 
 @contextmanager
@@ -107,6 +119,7 @@ def make_executor(
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
+        initializer=one_core_per_worker if workers > 1 else None,
         # One run per process. Also: on CPython 3.11-3.13 a value above 1 can deadlock
         # the pool once a worker retires (cpython gh-115634); 1 is not affected.
         max_tasks_per_child=1,
