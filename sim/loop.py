@@ -20,14 +20,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from guidance.attitude import AttitudeController
+from guidance.attitude import AttitudeController, quat_to_matrix
 from guidance.controller import Controller
 from guidance.types import Command, NavState
 from hda.types import Frame
 from sim.camera import Camera, CameraPose
 from sim.judge import Touchdown
 from sim.labels import TruthLabeller
-from sim.navigation import Navigation, quat_to_matrix
+from sim.navigation import Navigation
 from sim.physics import Physics
 from sim.scenario import ScenarioSpec
 from sim.selectors import Selection
