@@ -38,6 +38,8 @@ class HdaConfig:
         max_candidates: most candidates passed to the 3D checks (largest first).
         min_points_per_site: fewest 3D points for a plane fit.
         quadtree_min_cell_px: quadtree cells are not split below this side [px].
+        quadtree_shifts: shifted quadtree grids per axis whose free cells are pooled
+            (1: the paper's single quadtree; see hda.sites.QuadtreeFinder).
         ref_frame: index of the reference frame in the window (-1: the last, the
             closest to the surface, so the finest ground resolution).
         fuel_weight_per_kg: weight of the propellant term in J when a reachability
@@ -72,6 +74,7 @@ class HdaConfig:
     max_candidates: int = 60
     min_points_per_site: int = 8
     quadtree_min_cell_px: int = 8
+    quadtree_shifts: int = 1
     ref_frame: int = -1
     fuel_weight_per_kg: float = 0.0
     shadow_percentile: float = 2.0

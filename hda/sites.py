@@ -31,17 +31,18 @@ class QuadtreeFinder:
     lookup in the integral image of the mask.
 
     A single quadtree only finds free cells aligned to its grid: on a 1024 px image a
-    VFDE-sized free area must fill a whole 64 x 48 px quadrant. The decomposition is
-    therefore repeated on grids shifted by fractions of the image (``shifts`` per axis,
-    a few milliseconds each) and the free cells of all of them are pooled, a cell whose
-    centre lies inside an already kept one being dropped.
+    VFDE-sized free area must fill a whole 64 x 48 px quadrant. With ``shifts`` > 1 the
+    decomposition is repeated on grids shifted by fractions of the image (``shifts`` per
+    axis) and the free cells of all of them are pooled, a cell whose centre lies inside
+    an already kept one being dropped. On rendered 1024 x 768 masks: 1 grid 4 ms and 75
+    free cells, 4 grids 17 ms and 121, 16 grids 72 ms and 199.
 
     Args:
         min_cell_px: cells are not split below this side.
         shifts: grid offsets per axis (1: the paper's single quadtree).
     """
 
-    def __init__(self, min_cell_px: int = 8, shifts: int = 4):
+    def __init__(self, min_cell_px: int = 8, shifts: int = 1):
         self.min_cell_px = int(min_cell_px)
         self.shifts = max(1, int(shifts))
 
@@ -136,5 +137,5 @@ class DistanceTransformFinder:
 def make_finder(config) -> SiteFinder:
     """Build the site finder named by an HdaConfig."""
     if config.site_finder == "quadtree":
-        return QuadtreeFinder(config.quadtree_min_cell_px)
+        return QuadtreeFinder(config.quadtree_min_cell_px, config.quadtree_shifts)
     return DistanceTransformFinder(config.max_candidates)
