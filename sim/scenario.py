@@ -214,8 +214,8 @@ class ApproachSpec(_Spec):
     The default velocity adds 4 m/s cross-track to DESIGN's (7, 0, -7) m/s along the
     line of sight. Flying straight down the line of sight puts the ILS at the focus of
     expansion, where structure from motion sees no parallax: on nominal.yaml the
-    triangulated points were 1.0 m (median) off the DEM, 9.8 m within 20 m of the ILS;
-    with the cross-track component, 0.23 m and 0.24 m (`tests/hda/test_sfm_rendered.py`).
+    triangulated points were 1.0 m (median) off the DEM; with the cross-track component,
+    0.21 m (`tests/loop/test_hda_loop.py`, which prints both).
     """
 
     position_m: Vec3 = (-400.0, 0.0, 400.0)

@@ -44,6 +44,17 @@ def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
     assert np.median(err) <= 0.5
 
 
+def test_sfm_straight_down_the_line_of_sight_is_worse(nominal_window):
+    # The design choice behind the default cross-track approach velocity (README).
+    spec = load_scenario("scenarios/nominal.yaml", ["approach.velocity_mps=[7.0, 0.0, -7.0]"])
+    frames, built = render_imaging_window(spec)
+    config = HdaConfig(detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features)
+    P = HdaPipeline(config).run(frames).diagnostics.points_W
+    err = np.abs(P[:, 2] - built.terrain.top_elevation(P[:, 0], P[:, 1]))
+    print(f"\nSfM along the line of sight: {len(P)} points, median {np.median(err):.2f} m")
+    assert np.median(err) > 0.5
+
+
 def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
     _, built = nominal_window
     sites = nominal_result.sites[:3]
