@@ -11,8 +11,6 @@ targets speak the same language as the simulator.
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
@@ -101,8 +99,3 @@ class TruthLabeller:
             seg = frame.seg_geom
             out[lut[np.where(seg >= 0, seg, lut.size - 1)]] = L.ROCK
         return out
-
-
-def sun_shadow_length_m(height_m: float, sun_elevation_deg: float) -> float:
-    """Length of the shadow of an object of a given height on flat ground."""
-    return height_m / math.tan(math.radians(sun_elevation_deg))

@@ -150,6 +150,20 @@ def _plot_touchdowns(records, selectors) -> str | None:
     return _png_data_uri(fig)
 
 
+def _step_histograms(ax, series, bins) -> None:
+    """One outline histogram per selector: selectors flying the same runs overlap."""
+    for selector, vals in series:
+        if len(vals):
+            ax.hist(
+                vals,
+                bins=bins,
+                histtype="step",
+                linewidth=1.5,
+                label=str(selector),
+                color=_colour(selector),
+            )
+
+
 def _plot_histogram(records, selectors, path, xlabel, title) -> str | None:
     series = [
         (s, _values([r for r in records if r.get("selector") == s], *path)) for s in selectors
@@ -159,17 +173,7 @@ def _plot_histogram(records, selectors, path, xlabel, title) -> str | None:
     fig, ax = _figure(5.5, 3.5)
     both = np.concatenate([v for _, v in series if len(v)])
     bins = np.histogram_bin_edges(both, bins=min(30, max(5, len(both) // 3)))
-    for selector, vals in series:
-        if len(vals):
-            # Step outlines: selectors flying the same runs overlap, and must stay visible.
-            ax.hist(
-                vals,
-                bins=bins,
-                histtype="step",
-                linewidth=1.5,
-                label=str(selector),
-                color=_colour(selector),
-            )
+    _step_histograms(ax, series, bins)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("runs")
     ax.set_title(title)
@@ -237,17 +241,7 @@ def _plot_latency(records, selectors, budget_s: float) -> str | None:
     fig, ax = _figure(5.5, 3.5)
     both = np.concatenate([v for _, v in series if len(v)])
     bins = np.histogram_bin_edges(np.append(both, budget_s), bins=20)
-    for selector, vals in series:
-        if len(vals):
-            # Step outlines: selectors flying the same runs overlap, and must stay visible.
-            ax.hist(
-                vals,
-                bins=bins,
-                histtype="step",
-                linewidth=1.5,
-                label=str(selector),
-                color=_colour(selector),
-            )
+    _step_histograms(ax, series, bins)
     ax.axvline(budget_s, color="r", linestyle="--", label=f"budget {budget_s:g} s")
     over = int(np.sum(both > budget_s))
     ax.set_xlabel("HDA latency (s)")

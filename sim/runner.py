@@ -21,6 +21,7 @@ from guidance.vehicle import VehicleParams
 from sim.atomic import atomic_write_json
 from sim.build import build
 from sim.camera import Camera
+from sim.errors import InputError
 from sim.judge import judge
 from sim.labels import TruthLabeller
 from sim.loop import FlightResult, camera_mount, fly
@@ -288,15 +289,19 @@ def error_summary(spec: ScenarioSpec, run_index: int, exc: BaseException) -> dic
 def run_cli(spec: ScenarioSpec, out_dir: Path, scenario_file: str | None = None) -> dict:
     """`lander run`: fly, then write ``summary.json`` (and ``run.rrd``) into ``out_dir``.
 
-    An internal error still writes a ``sim_error`` summary, then re-raises (exit 1).
+    Bad input found while building (e.g. an unusable model file) writes nothing; an
+    internal error still writes a ``sim_error`` summary, then re-raises (exit 1).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     try:
         summary = run_one(spec, 0, out_dir)
+    except InputError:
+        raise
     except Exception as exc:
+        out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out_dir / "summary.json", error_summary(spec, 0, exc))
         raise
+    out_dir.mkdir(parents=True, exist_ok=True)
     if scenario_file:
         summary["scenario"]["file"] = str(scenario_file)
     atomic_write_json(out_dir / "summary.json", summary)

@@ -16,8 +16,10 @@ import cv2
 import numpy as np
 
 from hda.config import HdaConfig
+from hda.network import ModelError
 from hda.pipeline import HdaPipeline
 from hda.types import Frame, HdaResult
+from sim.errors import InputError
 from sim.scenario import ScenarioSpec
 from sim.terrain import Terrain
 
@@ -127,9 +129,14 @@ class HdaSelector:
             max_roughness_m=h.max_hazard_height_m,
             max_sites=h.max_sites,
             n_orb_features=h.sfm_features,
-            **({"model_path": h.model_path} if h.model_path else {}),
+            network_model=h.model_path,
         )
-        self.pipeline = HdaPipeline(self.config)
+        try:
+            self.pipeline = HdaPipeline(self.config)
+        except ModelError as e:  # a missing or unusable model file is bad input
+            raise InputError(
+                str(h.model_path or "hda.model_path"), "hda.model_path", str(e)
+            ) from None
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """Run the pipeline; the best-ranked site, or why there is none."""

@@ -1,7 +1,8 @@
 """World assembly: scenario spec + terrain -> a compiled MuJoCo model of lander and ground.
 
 The world has two nested heightfields (fine where the camera looks, coarse around it),
-rock geoms for the larger rocks, a directional sun that casts shadows, and a 6-DOF
+rock geoms for the larger rocks, a directional sun (cast shadows baked into the
+terrain texture from the truth shadow mask), and a 6-DOF
 lander: a free body with explicit mass and inertia, four legs with footpads, a main
 engine pushing along +z_B, three body-axis torque actuators and the canted camera.
 
@@ -52,17 +53,8 @@ class World:
     rock_geom_to_rock: dict[int, int]  # geom id -> index in terrain.rocks
     engine_actuator: int
     torque_actuators: tuple[int, int, int]
+    inertia_per_kg: np.ndarray  # body inertia / mass at build (scaled as propellant burns)
     build_s: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def inertia_per_kg(self) -> np.ndarray:
-        """Body inertia divided by mass at build time (scaled as propellant burns)."""
-        return self._inertia_per_kg
-
-    def __post_init__(self):
-        self._inertia_per_kg = self.model.body_inertia[self.lander_body].copy() / float(
-            self.model.body_mass[self.lander_body]
-        )
 
 
 def lander_inertia_kgm2(spec: ScenarioSpec, mass_kg: float) -> np.ndarray:
@@ -147,16 +139,11 @@ def _v(x) -> str:
     return " ".join(f"{float(v):.9g}" for v in x)
 
 
-def _sun_direction_W(spec: ScenarioSpec) -> np.ndarray:
-    """Unit vector towards the sun in W."""
+def sun_direction_W(spec: ScenarioSpec) -> np.ndarray:
+    """Unit vector from the ground towards the sun in W (azimuth from +x towards +y)."""
     el = math.radians(spec.lighting.sun_elevation_deg)
     az = math.radians(spec.lighting.sun_azimuth_deg)
     return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-
-
-def sun_direction_W(spec: ScenarioSpec) -> np.ndarray:
-    """Unit vector from the ground towards the sun in W (azimuth from +x towards +y)."""
-    return _sun_direction_W(spec)
 
 
 def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Generator) -> World:
@@ -182,20 +169,19 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         Grid(z_m=cz, x0_m=coarse.x0_m, y0_m=coarse.y0_m, posting_m=coarse.posting_m)
     )
 
-    sun = _sun_direction_W(spec)
+    sun = sun_direction_W(spec)
     sun_pos = 600.0 * sun
     lander_xml, geometry = _lander_xml(spec)
     rock_xml = []
     rock_index = []
-    for i, rk in enumerate(terrain.rocks):
-        if not rk.is_geom:
-            continue
+    for i in terrain.geom_rock_indices:  # not every rock: there can be 1e5 stamped ones
+        rk = terrain.rocks[int(i)]
         rock_xml.append(
             f'<geom name="rock{i}" type="ellipsoid" size="{rk.diameter_m / 2:.6g} '
             f'{rk.diameter_m / 2:.6g} {rk.height_m:.6g}" pos="{rk.x_m:.6g} {rk.y_m:.6g} '
             f'{rk.z_base_m:.6g}" material="rock" contype="1" conaffinity="2"/>'
         )
-        rock_index.append(i)
+        rock_index.append(int(i))
     cam = spec.camera
     tex_repeat_fine = 1
     xml = f"""
@@ -277,6 +263,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         ground_geoms=(gid("coarse"), gid("fine"), *rock_geom_to_rock.keys()),
         rock_geom_to_rock=rock_geom_to_rock,
         engine_actuator=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, "engine"),
+        inertia_per_kg=model.body_inertia[lander_body].copy() / float(model.body_mass[lander_body]),
         torque_actuators=tuple(
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"torque_{a}") for a in "xyz"
         ),

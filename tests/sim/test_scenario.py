@@ -108,3 +108,14 @@ def test_shipped_scenarios_validate_and_document_themselves(name):
     path = f"scenarios/{name}.yaml"
     assert load_scenario(path).name == name
     assert open(path).readline().startswith(f"# {name}.yaml:")
+
+
+def test_missing_network_model_is_bad_input_and_nothing_is_written(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["run", "scenarios/benign.yaml", "--out", str(out)]
+    for o in ("hda.selector=hda", "hda.detector=network", f"hda.model_path={tmp_path}/nope.onnx"):
+        args += ["--set", o]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "hda.model_path" in err and "lander train" in err
+    assert not out.exists()
