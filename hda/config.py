@@ -49,6 +49,9 @@ class HdaConfig:
         edge_percentile: classical detector: local contrast above this percentile marks
             rocks and crater rims.
         network_model: path of the ONNX model (None: the packaged hda/models/hazard_mnv2.onnx).
+        network_safe_bias: the network's operating point: subtracted from the safe logit
+            before the argmax (larger: fewer, surer safe pixels). None: the value
+            calibrated on the validation split and stored in the model's metadata.
     """
 
     detector: str = "labels"
@@ -81,6 +84,7 @@ class HdaConfig:
     shadow_fraction: float = 0.35
     edge_percentile: float = 97.0
     network_model: str | None = None
+    network_safe_bias: float | None = None
 
     def __post_init__(self):
         if self.detector not in ("labels", "classical", "network"):

@@ -86,4 +86,4 @@ def make_detector(config) -> Detector:
         return ClassicalDetector(
             config.shadow_percentile, config.shadow_fraction, config.edge_percentile
         )
-    return NetworkDetector(config.network_model)
+    return NetworkDetector(config.network_model, safe_logit_bias=config.network_safe_bias)

@@ -91,6 +91,8 @@ class NetworkDetector:
         intra_op_threads: onnxruntime intra-op threads.
         spinning: let onnxruntime's threads spin (faster, burns a core while idle).
         full_resolution: run at the frame's resolution (padded) instead of resizing.
+        safe_logit_bias: operating point, subtracted from the safe logit before the
+            argmax (default: the model's ``safe_logit_bias`` metadata, else 0).
 
     Raises:
         ModelNotFoundError: the file does not exist.
@@ -105,6 +107,7 @@ class NetworkDetector:
         intra_op_threads: int = 2,
         spinning: bool = False,
         full_resolution: bool = False,
+        safe_logit_bias: float | None = None,
     ):
         path = Path(model_path) if model_path else DEFAULT_MODEL
         self.path = path
@@ -144,7 +147,9 @@ class NetworkDetector:
         self.metadata = dict(meta)
         self.long_side_px = int(long_side_px or meta.get("long_side_px", 1024))
         self.full_resolution = bool(full_resolution)
-        self.safe_logit_bias = float(meta.get("safe_logit_bias", 0.0))
+        self.safe_logit_bias = float(
+            meta.get("safe_logit_bias", 0.0) if safe_logit_bias is None else safe_logit_bias
+        )
         self.hazard_dilate_px = int(float(meta.get("hazard_dilate_px", 0)))
         self.multiple = int(meta.get("input_multiple", 32))
         self.last_timings_s: dict = {}

@@ -118,6 +118,12 @@ def cmd_train(args) -> int:
     return train_run(args)
 
 
+def cmd_ship_model(args) -> int:
+    from sim.ship_model import run as ship_run
+
+    return ship_run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `lander`."""
     p = _Parser(prog="lander", description="Closed-loop lunar landing HDA testbed")
@@ -175,6 +181,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     _train_args(s)
     s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser(
+        "ship-model", help="calibrate, evaluate and ship a trained model with its card"
+    )
+    from sim.ship_model import add_arguments as _ship_args
+
+    _ship_args(s)
+    s.set_defaults(func=cmd_ship_model)
 
     try:
         from sim.mc_cli import add_parser as add_mc

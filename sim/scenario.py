@@ -263,6 +263,12 @@ class HdaSpec(_Spec):
         12000, description="ORB features of the reference frame (more: better slopes, slower)"
     )
     model_path: str | None = Field(None, description="ONNX model; null = the shipped one")
+    network_safe_bias: float | None = Field(
+        None,
+        ge=-10.0,
+        le=10.0,
+        description="network operating point (safe-logit bias); null = the model's calibrated one",
+    )
 
 
 # --------------------------------------------------------------------------- guidance

@@ -130,6 +130,7 @@ class HdaSelector:
             max_sites=h.max_sites,
             n_orb_features=h.sfm_features,
             network_model=h.model_path,
+            network_safe_bias=h.network_safe_bias,
         )
         try:
             self.pipeline = HdaPipeline(self.config)

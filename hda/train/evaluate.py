@@ -11,7 +11,12 @@ Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
   projected radius + 2 px of its centre; also with any hazard class (``rock_recall_any``);
 - crater recall (all labelled craters and those over 5 m): a crater is found when at
   least 10 % of the pixels of a disc of 0.35 x its projected diameter around its centre
-  are predicted CRATER (the crater must have >= 30 % truth CRATER pixels in that disc).
+  are predicted CRATER (the crater must have >= 30 % truth CRATER pixels in that disc);
+- clear VFDE sites, the question the HDA asks of the mask: a pixel is a clear site when a
+  VFDE disc (10 m) centred there holds only safe pixels (the safe mask eroded by the
+  disc's image at the image centre, `vfde_kernel`); site precision is how often a site
+  the detector calls clear is clear in the truth, site recall how many of the truth's
+  clear sites it finds.
 """
 
 from __future__ import annotations
@@ -30,6 +35,31 @@ from hda.types import Frame
 
 N = 5
 ROCK_BINS = ((0.3, 0.5), (0.5, 1.0), (1.0, float("inf")))
+VFDE_M = 10.0  # HdaConfig.vfde_m: the site size the metrics ask about
+
+
+def vfde_kernel(meta: dict, vfde_m: float = VFDE_M) -> np.ndarray:
+    """Elliptic structuring element of a VFDE disc's image at the centre of a frame
+    (flat ground, the frame's K and pose from its metadata)."""
+    from hda import footprint as fp
+
+    w, h = meta["width_px"], meta["height_px"]
+    ew, eh = fp.vfde_extent_px(
+        (w - 1) / 2,
+        (h - 1) / 2,
+        vfde_m,
+        np.array(meta["K"]),
+        np.array(meta["R_WC"]),
+        np.array(meta["r_W_m"]),
+    )
+    if not (np.isfinite(ew) and np.isfinite(eh)):
+        raise ValueError("the image centre does not see the ground")
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(ew) | 1, int(eh) | 1))
+
+
+def clear_sites(safe: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Pixels where a VFDE disc (kernel) holds only safe pixels."""
+    return cv2.erode(safe.astype(np.uint8), kernel, borderValue=0) > 0
 
 
 def _disc(shape, u, v, r):
@@ -47,12 +77,18 @@ class _Acc:
         self.conf = np.zeros((N, N), np.int64)
         self.rock = {b: [0, 0, 0] for b in ROCK_BINS}  # found rock class, found any, total
         self.crater = {"all": [0, 0], "over_5m": [0, 0]}
+        self.sites = [0, 0, 0]  # predicted clear, of those truly clear, truly clear
         self.times = []
 
     def add(self, pred, truth, meta):
         self.conf += np.bincount(
             truth.astype(np.int64).ravel() * N + pred.ravel(), minlength=N * N
         ).reshape(N, N)
+        ker = vfde_kernel(meta)
+        ps, ts = clear_sites(pred == L.SAFE, ker), clear_sites(truth == L.SAFE, ker)
+        self.sites[0] += int(ps.sum())
+        self.sites[1] += int((ps & ts).sum())
+        self.sites[2] += int(ts.sum())
         for r in meta.get("rocks", []):
             if not r["visible"]:
                 continue
@@ -88,6 +124,8 @@ class _Acc:
             "safe_precision": float(safe_prec),
             "safe_recall": float(tp[L.SAFE] / max(c[L.SAFE].sum(), 1)),
             "hazard_recall_pixels": float(c[1:, 1:].sum() / max(hazard_truth, 1)),
+            "site_precision": self.sites[1] / self.sites[0] if self.sites[0] else None,
+            "site_recall": self.sites[1] / self.sites[2] if self.sites[2] else None,
             "shadow_iou": float(iou[L.SHADOW]),
             "rock_recall": {},
             "rock_recall_any_hazard": {},
@@ -148,16 +186,24 @@ def _cal(record) -> str:
     c = record.get("safe_bias_calibration") or {}
     if not c:
         return "not calibrated"
+    if "site_precision" not in c:  # a record from before the site rule
+        return f"val pixel precision {c['safe_precision']:.3f} at recall {c['safe_recall']:.3f}"
     return (
-        f"val precision {c['safe_precision']:.3f} at recall {c.get('safe_recall', float('nan')):.3f}, "
-        f"target {'reached' if c.get('reached_target') else 'not reached'}"
+        f"on val: clear-site precision {c['site_precision']:.3f}, recall {c['site_recall']:.3f}; "
+        f"safe-pixel precision {c['safe_precision']:.3f} at recall {c['safe_recall']:.3f}. "
+        f"The pixel target (precision >= {c['pixel_target']} at recall >= "
+        f"{c['pixel_target_min_recall']}) is {'reached' if c['reached_target'] else 'not reached'}"
+        f" at any bias: the best precision with that recall is "
+        f"{c['best_pixel_precision_at_min_recall']:.3f}"
     )
 
 
 def _init(record) -> str:
     if not record.get("init"):
         return "from random initialisation, "
-    return f"starting from the weights `{record['init']}` ({record.get('init_note', 'fine-tuned')}), "
+    return (
+        f"starting from the weights `{record['init']}` ({record.get('init_note', 'fine-tuned')}), "
+    )
 
 
 def _fmt(v):
@@ -177,6 +223,8 @@ def write_card(card_dir, model_path, record: dict, metrics: dict) -> Path:
     rows += [
         ("safe-pixel precision", n["safe_precision"], c and c["safe_precision"]),
         ("safe-pixel recall", n["safe_recall"], c and c["safe_recall"]),
+        ("clear 10 m site precision", n.get("site_precision"), c and c.get("site_precision")),
+        ("clear 10 m site recall", n.get("site_recall"), c and c.get("site_recall")),
     ]
     rows += [
         (f"rock recall {k}", v, c and c["rock_recall"][k]) for k, v in n["rock_recall"].items()
@@ -203,12 +251,15 @@ trained from scratch: no pretrained weights) + FPN-lite top-down decoder (stride
 hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get("params")}
 parameters. Input (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32 (dynamic).
 Input policy: the frame is resized to a 1024 px long side (the paper's policy), like the
-training images (rendered at 1024 x 768). Safe logit bias {record.get("safe_bias_calibration", {}).get("bias")},
-hazard dilation {record.get("safe_bias_calibration", {}).get("hazard_dilate_px", 0)} px
-(chosen on the validation split by `hda.train.train.calibrate`: of the bias / dilation pairs
-with safe-pixel precision >= 0.99 that keep a safe-pixel recall >= 0.5 the one with the
-highest recall, else the most precise pair with that recall; here: {_cal(record)}; stored
-in the ONNX metadata `safe_logit_bias`, `hazard_dilate_px`).
+training images (rendered at 1024 x 768).
+
+Operating point: safe-logit bias {record.get("safe_bias_calibration", {}).get("bias")},
+hazard dilation {record.get("safe_bias_calibration", {}).get("hazard_dilate_px", 0)} px, stored
+in the ONNX metadata `safe_logit_bias`, `hazard_dilate_px` (a scenario can override the bias:
+`hda.network_safe_bias`). Chosen on the validation split by `hda.train.train.calibrate` for
+what the HDA asks of the mask: the highest F0.5 (precision weighted) of clear sites, the
+pixels where a 10 m VFDE disc holds only safe pixels, against the truth's clear sites;
+{_cal(record)}.
 
 ## Data
 `lander dataset` renders (MuJoCo, 1024 x 768, K scaled from the paper's camera), altitude
@@ -237,6 +288,9 @@ Object counts: rocks {rc}; craters {cc}.
 
 Targets (issue 6): safe-pixel precision >= 0.99, rock recall over 1 m >= 0.95, crater
 recall over 5 m >= 0.9, better than the classical detector on every class.
+Clear-site metrics: a pixel is a clear site when the 10 m VFDE disc centred there (its image
+at the frame centre) holds only safe pixels; precision is how often a site the detector
+calls clear is clear in the truth labels.
 """
     for key, title in (
         ("input_policy", "Input policy"),

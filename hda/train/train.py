@@ -6,8 +6,8 @@
 plus a soft Dice term over the hazard classes (hazards are rare), AdamW with a warm-up
 and a cosine decay over the time (or step) budget. After training: export (opset 17,
 dynamic H/W), compare onnxruntime with torch, choose the safe-logit bias on the
-validation split (the smallest bias whose safe-pixel precision reaches the target),
-store it in the model's metadata, evaluate on the test split and write the model card.
+validation split (the one with the best precision-weighted F score of clear VFDE sites,
+see `choose_safe_bias`), store it in the model's metadata, evaluate on the test split and write the model card.
 """
 
 from __future__ import annotations
@@ -24,9 +24,11 @@ import numpy as np
 
 from hda import labels as L
 from hda.train import require_torch
+from hda.train.evaluate import VFDE_M
 
 N_CLASSES = 5
-SAFE_PRECISION_TARGET = 0.99
+SAFE_PRECISION_TARGET = 0.99  # issue 6's safe-pixel precision target
+SITE_F_BETA = 0.5  # the operating point's precision weight (see choose_safe_bias)
 
 
 def load_split(data_dir, split: str):
@@ -197,69 +199,91 @@ def choose_safe_bias(
     model_path,
     data_dir,
     split="val",
+    beta=SITE_F_BETA,
+    dilations=(0,),
     target=SAFE_PRECISION_TARGET,
     min_safe_recall=0.5,
-    dilations=(0, 1, 2, 3, 4, 6),
 ) -> dict:
-    """Safe-logit bias and hazard dilation (`NetworkDetector.hazard_dilate_px`) from a
-    split: of the pairs whose safe-pixel precision reaches target while keeping a
-    safe-pixel recall of at least min_safe_recall (a detector that calls nothing safe
-    leaves no landing site), the one with the highest recall; when none reaches the
-    target, the most precise pair that keeps that recall."""
+    """The network's operating point (safe-logit bias, hazard dilation) chosen on a split
+    for what the HDA asks of the mask: clear VFDE sites (`hda.train.evaluate.clear_sites`).
+
+    Of the bias / dilation pairs, the one with the highest F_beta of the clear sites it
+    predicts against the truth's (beta 0.5 weighs precision twice: a site called clear on a
+    hazard costs a landing, a missed clear site costs only a choice). Maximising pixel
+    precision instead would pick a bias whose safe area is fragmented below the VFDE, so
+    that no site survives. Also returns the safe-pixel precision-recall curve and whether
+    any pair reaches the pixel target (precision >= target at recall >= min_safe_recall).
+    """
     from hda.network import NetworkDetector
+    from hda.train.evaluate import vfde_kernel
 
     det = NetworkDetector(model_path)
-    imgs, labs, _ = load_split(data_dir, split)
+    imgs, labs, metas = load_split(data_dir, split)
     biases = np.arange(-2.0, 8.01, 0.25)
     dil = list(dilations)
-    tp = np.zeros((len(dil), len(biases)))
-    pp = np.zeros((len(dil), len(biases)))
-    n_safe = 0
-    for img, lab in zip(imgs, labs, strict=True):
+    tp, pp = np.zeros((len(dil), len(biases))), np.zeros((len(dil), len(biases)))
+    s_tp, s_pp = np.zeros_like(tp), np.zeros_like(tp)
+    n_safe = n_sites = 0
+    for img, lab, meta in zip(imgs, labs, metas, strict=True):
         h, w = lab.shape
+        ker = vfde_kernel(meta)
         x, in_size = det.preprocess(img)
         logits = det.session.run([det.output_name], {det.input_name: x})[0][0]
         truth_safe = lab == L.SAFE
+        truth_site = cv2.erode(truth_safe.astype(np.uint8), ker, borderValue=0) > 0
         n_safe += int(truth_safe.sum())
+        n_sites += int(truth_site.sum())
         up = det.upsample(logits, in_size, (x.shape[3], x.shape[2]))
         # Safe where the safe logit minus the bias wins the argmax (ties go to safe).
         margin = up[..., L.SAFE] - up[..., 1:].max(axis=2)
-        for j, b in enumerate(biases):
-            haz = (margin < b).astype(np.uint8)
-            for di, d in enumerate(dil):
-                if d > 0:
-                    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
-                    hz = cv2.dilate(haz, k)
-                else:
-                    hz = haz
-                if hz.shape != (h, w):
-                    hz = cv2.resize(hz, (w, h), interpolation=cv2.INTER_NEAREST)
-                safe = hz == 0
+        if margin.shape != (h, w):
+            margin = cv2.resize(margin, (w, h), interpolation=cv2.INTER_NEAREST)
+        for di, d in enumerate(dil):
+            m = margin
+            if d > 0:  # a dilated hazard is a min filter of the margin
+                k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
+                m = cv2.erode(margin, k)
+            # A disc is clear at bias b when its smallest margin is >= b.
+            m_site = cv2.erode(m, ker, borderType=cv2.BORDER_CONSTANT, borderValue=-1e9)
+            for j, b in enumerate(biases):
+                safe, site = m >= b, m_site >= b
                 pp[di, j] += safe.sum()
                 tp[di, j] += (safe & truth_safe).sum()
-    prec = tp / np.maximum(pp, 1)
-    rec = tp / max(n_safe, 1)
-    usable = rec >= min_safe_recall
-    ok = (prec >= target) & usable
-    if ok.any():
-        flat = int(np.argmax(np.where(ok, rec, -1.0)))
-    elif usable.any():
-        flat = int(np.argmax(np.where(usable, prec, -1.0)))
-    else:
-        flat = int(np.argmax(rec))
-    di, j = np.unravel_index(flat, rec.shape)
+                s_pp[di, j] += site.sum()
+                s_tp[di, j] += (site & truth_site).sum()
+    prec, rec = tp / np.maximum(pp, 1), tp / max(n_safe, 1)
+    s_prec, s_rec = s_tp / np.maximum(s_pp, 1), s_tp / max(n_sites, 1)
+    b2 = beta * beta
+    f = (1 + b2) * s_prec * s_rec / np.maximum(b2 * s_prec + s_rec, 1e-12)
+    di, j = np.unravel_index(int(np.argmax(f)), f.shape)
+    pixel_ok = (prec >= target) & (rec >= min_safe_recall)
     total = sum(lab.size for lab in labs)
     return {
         "split": split,
+        "rule": f"max site F{beta:g} (VFDE {VFDE_M:g} m discs)",
         "bias": float(biases[j]),
         "hazard_dilate_px": int(dil[di]),
+        "site_f_beta": float(f[di, j]),
+        "site_precision": float(s_prec[di, j]),
+        "site_recall": float(s_rec[di, j]),
         "safe_precision": float(prec[di, j]),
         "safe_recall": float(rec[di, j]),
         "safe_fraction": float(pp[di, j] / total),
-        "reached_target": bool(ok.any()),
-        "min_safe_recall": min_safe_recall,
-        "curve_dilation_bias_precision_recall": [
-            [int(d), float(b), float(prec[a, k]), float(rec[a, k])]
+        "pixel_target": target,
+        "pixel_target_min_recall": min_safe_recall,
+        "reached_target": bool(pixel_ok.any()),
+        "best_pixel_precision_at_min_recall": float(
+            prec[rec >= min_safe_recall].max() if (rec >= min_safe_recall).any() else 0.0
+        ),
+        "curve_dilation_bias_precision_recall_siteprecision_siterecall": [
+            [
+                int(d),
+                float(b),
+                float(prec[a, k]),
+                float(rec[a, k]),
+                float(s_prec[a, k]),
+                float(s_rec[a, k]),
+            ]
             for a, d in enumerate(dil)
             for k, b in enumerate(biases)
         ],
@@ -330,7 +354,7 @@ def train(
     sampler = CropSampler(imgs, labs, crop, seed)
     model = HazardNet(N_CLASSES, width, fpn_ch)
     if init:
-        model.load_state_dict(torch.load(str(init)))
+        model.load_state_dict(torch.load(str(init), weights_only=True))  # never unpickle
         log(f"initialised from {init}")
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     loss_fn = make_loss(torch, weights, safe_w, hazard_w)
@@ -370,8 +394,13 @@ def train(
         s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
         for s in ("train", "val", "test")
     }
-    n_seeds["train"] = sorted({int(m["terrain_seed"]) for m in metas if "terrain_seed" in m}
-                              | {int(i[1:7]) for i in train_ids if i[1:7].isdigit()}) or n_seeds["train"]
+    n_seeds["train"] = (
+        sorted(
+            {int(m["terrain_seed"]) for m in metas if "terrain_seed" in m}
+            | {int(i[1:7]) for i in train_ids if i[1:7].isdigit()}
+        )
+        or n_seeds["train"]
+    )
     meta = {
         "classes": ",".join(L.NAMES[i] for i in range(N_CLASSES)),
         "long_side_px": 1024,
@@ -415,7 +444,10 @@ def train(
     if splits["val"]["images"]:
         cal = calibrate(out_path, data_dir, "val")
         record["safe_bias_calibration"] = cal
-        log(f"safe logit bias {cal['bias']} (val safe precision {cal['safe_precision']:.4f})")
+        log(
+            f"safe logit bias {cal['bias']} (val: site precision {cal['site_precision']:.3f}, "
+            f"recall {cal['site_recall']:.3f}; pixel precision {cal['safe_precision']:.4f})"
+        )
     torch.save(model.state_dict(), Path(out_path).with_suffix(".pt"))
     if splits["test"]["images"] and card_dir is not None:
         from hda.train.evaluate import evaluate, write_card

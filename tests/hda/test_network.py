@@ -85,6 +85,33 @@ def test_wrong_classes_error(tmp_path):
         NetworkDetector(p)
 
 
+# A nadir camera 50 m up with a 100 px focal length: a 10 m VFDE disc is 20 px across.
+NADIR_META = {
+    "K": [[100.0, 0.0, 63.5], [0.0, 100.0, 47.5], [0.0, 0.0, 1.0]],
+    "R_WC": [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+    "r_W_m": [0.0, 0.0, 50.0],
+    "width_px": 128,
+    "height_px": 96,
+}
+
+
+def test_clear_vfde_sites_of_a_nadir_view():
+    from hda.train.evaluate import clear_sites, vfde_kernel
+
+    ker = vfde_kernel(NADIR_META)
+    assert ker.shape == (21, 21)  # 10 m * 100 px / 50 m = 20 px, odd
+    assert abs(int(ker.sum()) - np.pi * 10.5**2) < 0.05 * np.pi * 10.5**2
+    safe = np.ones((96, 128), bool)
+    safe[48, 64] = False  # one hazard pixel
+    clear = clear_sites(safe, ker)
+    # Clear: a disc's radius from the hazard and from the image border (outside is unknown).
+    assert not clear[48, 64] and not clear[48, 64 + 10] and clear[48, 64 + 11]
+    assert not clear[0, 0] and not clear[48, 9] and clear[48, 10]
+    inner = np.zeros_like(safe)
+    inner[10:86, 10:118] = True
+    assert clear.sum() == inner.sum() - ker.sum()
+
+
 def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96)):
     """Synthetic images with bright discs as 'rocks' (no rendering)."""
     rng = np.random.default_rng(1)
@@ -105,7 +132,8 @@ def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96)):
             cv2.circle(lab, c, 4, L.ROCK, -1)
         cv2.imwrite(str(root / "images" / f"i{k}.png"), img)
         cv2.imwrite(str(root / "labels" / f"i{k}.png"), lab)
-        (root / "meta" / f"i{k}.json").write_text(json.dumps({"id": f"i{k}", "split": split}))
+        meta = {"id": f"i{k}", "split": split, **NADIR_META}
+        (root / "meta" / f"i{k}.json").write_text(json.dumps(meta))
         splits[split]["images"].append(f"i{k}")
     (root / "splits.json").write_text(json.dumps(splits))
 
@@ -133,7 +161,7 @@ def test_smoke_training_and_export_round_trip(tmp_path):
     assert rec["steps"] == 3 and rec["onnx_max_abs_diff"] < 1e-4
     # Round trip by hand: the saved torch weights against onnxruntime.
     m = HazardNet()
-    m.load_state_dict(torch.load(out.with_suffix(".pt")))
+    m.load_state_dict(torch.load(out.with_suffix(".pt"), weights_only=True))
     m.eval()
     x = torch.rand(1, 3, 96, 128)
     det = NetworkDetector(out, intra_op_threads=1)
@@ -171,6 +199,9 @@ def test_shipped_model_quality(tmp_path):
     net, cla = res["network"], res["classical"]
     f = QUALITY_FLOORS
     assert net["safe_precision"] >= f["safe_precision"], net["safe_precision"]
+    # The operating point is chosen for clear VFDE-sized sites: keep both sides of it.
+    for key in ("site_precision", "site_recall"):
+        assert net[key] >= f[key], (key, net[key])
     for name, floor in f["iou"].items():
         assert net["iou"][name] >= floor, (name, net["iou"][name])
     r = net["rock_recall"]["over_1.0m"]

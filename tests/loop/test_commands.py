@@ -16,7 +16,16 @@ from sim.cli import main
 
 def test_render_writes_the_first_frame_with_its_truth(tmp_path, capsys):
     out = tmp_path / "frame"
-    args = ["render", "scenarios/nominal.yaml", "--out", str(out), "--set", "camera.width_px=320", "--set", "camera.height_px=240"]
+    args = [
+        "render",
+        "scenarios/nominal.yaml",
+        "--out",
+        str(out),
+        "--set",
+        "camera.width_px=320",
+        "--set",
+        "camera.height_px=240",
+    ]
     assert main(args) == 0
     rgb = cv2.imread(str(out / "rgb.png"))
     assert rgb.shape == (240, 320, 3) and rgb.std() > 5
@@ -34,9 +43,20 @@ def test_replay_web_serves_on_loopback(benign_recorded, tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cmd = [sys.executable, "-m", "sim.cli", "replay", str(out / "run.rrd"), "--web", "--port", str(port)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sim.cli",
+        "replay",
+        str(out / "run.rrd"),
+        "--web",
+        "--port",
+        str(port),
+    ]
     # Its own process group: the rerun binary it starts must go when the test ends.
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:

@@ -5,7 +5,7 @@ import pytest
 
 from hda.config import HdaConfig
 from hda.pipeline import HdaPipeline
-from sim.recording import check_recording
+from sim.recording import HDA_DETECTIONS, HDA_MASK, check_recording, read_entities
 from sim.scenario import load_scenario
 from sim.window import render_imaging_window
 from tests.loop.conftest import fly
@@ -48,7 +48,9 @@ def test_sfm_straight_down_the_line_of_sight_is_worse(nominal_window):
     # The design choice behind the default cross-track approach velocity (README).
     spec = load_scenario("scenarios/nominal.yaml", ["approach.velocity_mps=[7.0, 0.0, -7.0]"])
     frames, built = render_imaging_window(spec)
-    config = HdaConfig(detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features)
+    config = HdaConfig(
+        detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features
+    )
     P = HdaPipeline(config).run(frames).diagnostics.points_W
     err = np.abs(P[:, 2] - built.terrain.top_elevation(P[:, 0], P[:, 1]))
     print(f"\nSfM along the line of sight: {len(P)} points, median {np.median(err):.2f} m")
@@ -107,6 +109,30 @@ def test_hda_lands_on_hazardous_for_9_of_10_seeds():
     ]
     print(f"\nHDA (labels) on hazardous.yaml: {sum(ok)}/10 landed")
     assert sum(ok) >= 9
+
+
+def test_network_lands_on_hazardous_and_records_its_mask_and_boxes(tmp_path):
+    s = fly("scenarios/hazardous.yaml", "hda.detector=network", out=tmp_path)
+    assert s["site"]["flown_to"] == "site" and s["hda"]["sites"], s["hda"]["reason"]
+    assert s["success"], s["failure_modes"]
+    assert s["site"]["distance_from_ils_m"] > 5.0  # off the boulder on the ILS
+    assert check_recording(tmp_path / "run.rrd", hda=True) == []
+    ents = read_entities(tmp_path / "run.rrd")
+    assert "SegmentationImage:buffer" in ents[HDA_MASK]["components"]
+    boxes = ents[HDA_DETECTIONS]
+    assert {"Boxes2D:half_sizes", "Boxes2D:class_ids"} <= boxes["components"], boxes
+
+
+@pytest.mark.slow
+def test_network_lands_on_hazardous_for_8_of_10_seeds():
+    runs = [
+        fly("scenarios/hazardous.yaml", "hda.detector=network", "hda.latency_s=3.0", f"seed={k}")
+        for k in range(10)
+    ]
+    ok = [r["success"] for r in runs]
+    why = [r["failure_modes"] for r in runs if not r["success"]]
+    print(f"\nHDA (network) on hazardous.yaml: {sum(ok)}/10 landed; failures {why}")
+    assert sum(ok) >= 8
 
 
 def test_no_frames_gives_a_reason_and_the_loop_keeps_the_ils():

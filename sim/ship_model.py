@@ -1,0 +1,208 @@
+"""Ship a trained hazard model: every number of the model card from one command.
+
+    lander ship-model --run RUN_DIR --data DATA_DIR [--full-res-data DIR]
+        [--notes NOTES.md] [--latency] [--dest hda/models]
+
+(here in `sim`, not in `hda.train`, because it renders the fixed evaluation set.)
+
+RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
+``model_card.json`` with the training record). The command:
+
+1. copies the model to DEST (default: the package's ``hda/models``);
+2. chooses its operating point on the validation split of DATA_DIR
+   (`hda.train.train.calibrate`) and stores it in the ONNX metadata;
+3. evaluates it and the classical baseline on the test split (`hda.train.evaluate`);
+4. with ``--full-res-data`` (a `lander dataset --size 2592 1944` folder of test
+   terrains), compares the input policies: resized to the 1024 px long side (the paper's)
+   against the full-resolution frame;
+5. renders the small fixed evaluation set of ``tests/hda/test_network.py`` (terrain seed
+   90019, in no training split) and writes ``quality_floors.json`` just below what the
+   model measures there;
+6. with ``--latency``, times the network against the paper's architecture
+   (`hda.network.bench_network`; run it on an otherwise idle machine);
+7. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from hda.network import DEFAULT_MODEL
+
+EVAL_SEED = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
+EVAL_VIEWS = 3
+POLICY_KEYS = (
+    "iou",
+    "mean_iou",
+    "safe_precision",
+    "safe_recall",
+    "site_precision",
+    "site_recall",
+    "rock_recall",
+    "crater_recall",
+    "median_detect_s",
+)
+FLOOR_KEYS = ("iou", "safe_precision", "site_precision", "site_recall", "rock_recall")
+
+
+def quality_floors(net: dict, classical: dict) -> dict:
+    """Test thresholds just below what the network measured on the fixed set."""
+
+    def below(v, frac=0.9, minus=0.01):
+        return None if v is None else round(max(0.0, frac * v - minus), 4)
+
+    return {
+        "measured_on": (
+            f"terrain seed {EVAL_SEED}, {EVAL_VIEWS} views "
+            "(tests/hda/test_network.py::test_shipped_model_quality)"
+        ),
+        "safe_precision": round(net["safe_precision"] - 0.005, 4),
+        "site_precision": below(net["site_precision"]),
+        "site_recall": below(net["site_recall"]),
+        "iou": {k: below(v) for k, v in net["iou"].items()},
+        "rock_recall_over_1m": round((net["rock_recall"]["over_1.0m"] or 0) - 0.05, 3),
+        # Where the network measured clearly better than the baseline (2 points of IoU).
+        "beats_classical": [k for k, v in net["iou"].items() if v > classical["iou"][k] + 0.02],
+        "measured": {
+            "network": {k: net[k] for k in FLOOR_KEYS},
+            "classical": {k: classical[k] for k in FLOOR_KEYS},
+        },
+    }
+
+
+def ship(
+    run_dir,
+    data_dir,
+    dest=None,
+    full_res_data=None,
+    notes=None,
+    latency=False,
+    threads=1,
+    log=print,
+) -> dict:
+    """Copy, calibrate, evaluate and document a trained model (see the module docstring).
+
+    Returns the card's blob ({"training": ..., "metrics": ...}).
+    """
+    from hda.detectors import ClassicalDetector
+    from hda.network import NetworkDetector, bench_network
+    from hda.train.evaluate import evaluate, evaluate_detectors, load_items, write_card
+    from hda.train.train import calibrate
+
+    run_dir = Path(run_dir)
+    dest = Path(dest) if dest else DEFAULT_MODEL.parent
+    dest.mkdir(parents=True, exist_ok=True)
+    model = dest / DEFAULT_MODEL.name
+    record = json.loads((run_dir / "model_card.json").read_text())["training"]
+    shutil.copy(run_dir / DEFAULT_MODEL.name, model)
+
+    cal = calibrate(model, data_dir, "val")
+    record["safe_bias_calibration"] = cal
+    log(
+        f"operating point: safe-logit bias {cal['bias']} (val: site precision "
+        f"{cal['site_precision']:.3f}, site recall {cal['site_recall']:.3f}, pixel precision "
+        f"{cal['safe_precision']:.3f})"
+    )
+    metrics = evaluate(data_dir, model, "test")
+    log(f"test split: {metrics['images']} images evaluated")
+
+    if full_res_data:
+        items = list(load_items(full_res_data, "test"))
+        pol = evaluate_detectors(
+            items,
+            {
+                "resize_1024_long_side": NetworkDetector(model, intra_op_threads=threads),
+                "full_resolution": NetworkDetector(
+                    model, intra_op_threads=threads, full_resolution=True
+                ),
+                "classical_full_res": ClassicalDetector(),
+            },
+        )
+        seeds = sorted({m["terrain_seed"] for _, _, m in items})
+        record["input_policy"] = {
+            "set": f"{len(items)} renders at full resolution of the test terrains {seeds} "
+            "(`lander dataset --size 2592 1944`)",
+            **{k: {kk: v[kk] for kk in POLICY_KEYS if kk in v} for k, v in pol.items()},
+        }
+        log("input policy measured")
+
+    from sim.dataset import generate  # the simulator renders the fixed evaluation set
+
+    with tempfile.TemporaryDirectory() as tmp:
+        generate(Path(tmp) / "eval", EVAL_VIEWS, EVAL_VIEWS, EVAL_SEED, log=lambda *a: None)
+        res = evaluate_detectors(
+            list(load_items(Path(tmp) / "eval", "test")),
+            {
+                "network": NetworkDetector(model, intra_op_threads=threads),
+                "classical": ClassicalDetector(),
+            },
+        )
+    floors = quality_floors(res["network"], res["classical"])
+    (dest / "quality_floors.json").write_text(json.dumps(floors, indent=1))
+    log(f"quality floors written ({floors['measured_on']})")
+
+    if latency:
+        record["latency"] = {
+            f"threads_{t}": bench_network(model, 1024, 768, threads=t) for t in (2, 1)
+        }
+    if notes:
+        record["notes"] = Path(notes).read_text()
+    record["shipped_by"] = "python -m hda.train.ship " + " ".join(
+        f"--{k} {v}"
+        for k, v in (("run", run_dir), ("data", data_dir), ("full-res-data", full_res_data))
+        if v
+    )
+    write_card(dest, model, record, metrics)
+    log(f"card written: {dest / 'MODEL_CARD.md'}")
+    return {"training": record, "metrics": metrics, "floors": floors}
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options of `lander ship-model`."""
+    ap.add_argument("--run", required=True, help="`lander train --card` folder")
+    ap.add_argument("--data", required=True, help="dataset with val and test splits")
+    ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
+    ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")
+    ap.add_argument("--notes", default=None, help="markdown notes for the card")
+    ap.add_argument("--latency", action="store_true", help="time the network (idle machine)")
+    ap.add_argument("--threads", type=int, default=1, help="onnxruntime threads for evaluation")
+
+
+def run(args) -> int:
+    """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
+    from sim.errors import InputError
+
+    for opt, path, what in (
+        ("--run", Path(args.run) / "model_card.json", "a `lander train --card` record"),
+        ("--run", Path(args.run) / DEFAULT_MODEL.name, "the trained model"),
+        ("--data", Path(args.data) / "splits.json", "a `lander dataset` folder"),
+    ):
+        if not path.is_file():
+            raise InputError(str(path), opt, f"not found ({what})")
+    if args.full_res_data and not (Path(args.full_res_data) / "splits.json").is_file():
+        raise InputError(args.full_res_data, "--full-res-data", "not a `lander dataset` folder")
+    ship(
+        args.run,
+        args.data,
+        args.dest,
+        args.full_res_data,
+        args.notes,
+        args.latency,
+        args.threads,
+    )
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="lander ship-model", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
