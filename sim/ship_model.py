@@ -134,7 +134,13 @@ def ship(
     from sim.dataset import generate  # the simulator renders the fixed evaluation set
 
     with tempfile.TemporaryDirectory() as tmp:
-        generate(Path(tmp) / "eval", EVAL_VIEWS, EVAL_VIEWS, EVAL_SEED, log=lambda *a: None)
+        generate(
+            Path(tmp) / "eval",
+            EVAL_VIEWS,
+            views_per_world=EVAL_VIEWS,
+            base_seed=EVAL_SEED,
+            log=lambda *a: None,
+        )
         res = evaluate_detectors(
             list(load_items(Path(tmp) / "eval", "test")),
             {
@@ -152,10 +158,14 @@ def ship(
         }
     if notes:
         record["notes"] = Path(notes).read_text()
-    record["shipped_by"] = "python -m hda.train.ship " + " ".join(
-        f"--{k} {v}"
-        for k, v in (("run", run_dir), ("data", data_dir), ("full-res-data", full_res_data))
-        if v
+    record["shipped_by"] = (
+        "lander ship-model "
+        + " ".join(
+            f"--{k} {v}"
+            for k, v in (("run", run_dir), ("data", data_dir), ("full-res-data", full_res_data))
+            if v
+        )
+        + (" --latency" if latency else "")
     )
     write_card(dest, model, record, metrics)
     log(f"card written: {dest / 'MODEL_CARD.md'}")

@@ -206,6 +206,11 @@ def _init(record) -> str:
     )
 
 
+def _shipped(record) -> str:
+    cmd = record.get("shipped_by")
+    return f"; every number below comes from `{cmd}`" if cmd else ""
+
+
 def _fmt(v):
     return "n/a" if v is None else f"{v:.3f}"
 
@@ -242,7 +247,7 @@ def write_card(card_dir, model_path, record: dict, metrics: dict) -> Path:
     cc = ", ".join(f"{k}: {v}" for k, v in n["crater_counts"].items())
     md = f"""# Hazard network model card (`{Path(model_path).name}`)
 
-Written by `hda.train.evaluate.write_card` (numbers from `model_card.json`).
+Written by `hda.train.evaluate.write_card` (numbers from `model_card.json`){_shipped(record)}.
 
 ## Model
 {record.get("architecture", "")}MobileNetV2 (width {record.get("width_multiplier")}, hand-written,

@@ -112,7 +112,7 @@ def test_clear_vfde_sites_of_a_nadir_view():
     assert clear.sum() == inner.sum() - ker.sum()
 
 
-def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96)):
+def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96), n_test=0):
     """Synthetic images with bright discs as 'rocks' (no rendering)."""
     rng = np.random.default_rng(1)
     for sub in ("images", "labels", "meta"):
@@ -120,10 +120,10 @@ def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96)):
     splits = {
         "train": {"terrain_seeds": [1], "images": []},
         "val": {"terrain_seeds": [8], "images": []},
-        "test": {"terrain_seeds": [], "images": []},
+        "test": {"terrain_seeds": [9] if n_test else [], "images": []},
     }
-    for k in range(n_train + n_val):
-        split = "train" if k < n_train else "val"
+    for k in range(n_train + n_val + n_test):
+        split = "train" if k < n_train else "val" if k < n_train + n_val else "test"
         img = rng.integers(60, 120, (size[1], size[0], 3), dtype=np.uint8)
         lab = np.zeros((size[1], size[0]), np.uint8)
         for _ in range(6):

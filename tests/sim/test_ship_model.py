@@ -1,0 +1,57 @@
+"""`lander ship-model`: one command makes the shipped model's operating point, card and
+test floors, and they agree with each other."""
+
+import json
+import shutil
+
+import pytest
+
+from hda.network import NetworkDetector
+from sim.cli import main
+from sim.ship_model import ship
+from tests.hda.test_network import _tiny_dataset
+
+
+def test_missing_run_folder_is_a_one_line_input_error(tmp_path, capsys):
+    rc = main(["ship-model", "--run", str(tmp_path / "nope"), "--data", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "--run" in err and "model_card.json" in err
+    assert "Traceback" not in err
+
+
+def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
+    pytest.importorskip("torch", reason="training needs the train extra")
+    pytest.importorskip("onnx")
+    from hda.train.train import train
+
+    _tiny_dataset(tmp_path / "ds", n_test=1)
+    run = tmp_path / "run"
+    run.mkdir()
+    rec = train(
+        tmp_path / "ds",
+        run / "m.onnx",
+        steps=2,
+        minutes=None,
+        batch=2,
+        crop=(64, 64),
+        threads=1,
+        log=lambda *a: None,
+    )
+    shutil.copy(run / "m.onnx", run / "hazard_mnv2.onnx")
+    (run / "model_card.json").write_text(json.dumps({"training": rec}))
+    dest = tmp_path / "models"
+
+    out = ship(run, tmp_path / "ds", dest=dest, log=lambda *a: None)
+
+    cal = out["training"]["safe_bias_calibration"]
+    det = NetworkDetector(dest / "hazard_mnv2.onnx", intra_op_threads=1)
+    assert float(det.metadata["safe_logit_bias"]) == pytest.approx(cal["bias"])
+    card = json.loads((dest / "model_card.json").read_text())
+    assert card["training"]["safe_bias_calibration"] == cal
+    assert card["metrics"]["split"] == "test" and card["metrics"]["images"] == 1
+    assert "lander ship-model --run" in (dest / "MODEL_CARD.md").read_text()
+    floors = json.loads((dest / "quality_floors.json").read_text())
+    net = floors["measured"]["network"]
+    assert floors["safe_precision"] == pytest.approx(net["safe_precision"] - 0.005, abs=1e-4)
+    assert set(floors["iou"]) == {"safe", "rock", "crater", "shadow", "slope"}
