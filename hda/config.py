@@ -52,6 +52,9 @@ class HdaConfig:
         network_safe_bias: the network's operating point: subtracted from the safe logit
             before the argmax (larger: fewer, surer safe pixels). None: the value
             calibrated on the validation split and stored in the model's metadata.
+        network_full_resolution: run the network on the frame at its own size instead of
+            resizing it to the 1024 px long side it was trained at (finds more small rocks
+            on a 2592 x 1944 camera, about 9x slower; see hda/models/MODEL_CARD.md).
     """
 
     detector: str = "labels"
@@ -85,6 +88,7 @@ class HdaConfig:
     edge_percentile: float = 97.0
     network_model: str | None = None
     network_safe_bias: float | None = None
+    network_full_resolution: bool = False
 
     def __post_init__(self):
         if self.detector not in ("labels", "classical", "network"):

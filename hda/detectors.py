@@ -86,4 +86,8 @@ def make_detector(config) -> Detector:
         return ClassicalDetector(
             config.shadow_percentile, config.shadow_fraction, config.edge_percentile
         )
-    return NetworkDetector(config.network_model, safe_logit_bias=config.network_safe_bias)
+    return NetworkDetector(
+        config.network_model,
+        safe_logit_bias=config.network_safe_bias,
+        full_resolution=config.network_full_resolution,
+    )

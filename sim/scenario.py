@@ -269,6 +269,10 @@ class HdaSpec(_Spec):
         le=10.0,
         description="network operating point (safe-logit bias); null = the model's calibrated one",
     )
+    network_full_resolution: bool = Field(
+        False,
+        description="run the network on the full frame, not resized to its 1024 px long side",
+    )
 
 
 # --------------------------------------------------------------------------- guidance

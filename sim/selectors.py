@@ -131,6 +131,7 @@ class HdaSelector:
             n_orb_features=h.sfm_features,
             network_model=h.model_path,
             network_safe_bias=h.network_safe_bias,
+            network_full_resolution=h.network_full_resolution,
         )
         try:
             self.pipeline = HdaPipeline(self.config)

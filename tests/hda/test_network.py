@@ -209,3 +209,25 @@ def test_shipped_model_quality(tmp_path):
     # Better than the classical baseline on the classes where it measured better.
     for name in f.get("beats_classical", []):
         assert net["iou"][name] > cla["iou"][name], (name, net["iou"][name], cla["iou"][name])
+
+
+def test_scenario_network_options_reach_the_detector():
+    from sim.scenario import load_scenario
+    from sim.selectors import HdaSelector
+
+    spec = load_scenario(
+        "scenarios/hazardous.yaml",
+        [
+            "hda.detector=network",
+            "hda.network_safe_bias=-1.5",
+            "hda.network_full_resolution=true",
+        ],
+    )
+    det = HdaSelector(spec).pipeline.detector
+    assert isinstance(det, NetworkDetector)
+    assert det.safe_logit_bias == -1.5 and det.full_resolution
+    # Unset, the model's calibrated operating point and the 1024 px input policy hold.
+    det = HdaSelector(load_scenario("scenarios/hazardous.yaml", ["hda.detector=network"]))
+    det = det.pipeline.detector
+    assert det.safe_logit_bias == float(det.metadata["safe_logit_bias"])
+    assert not det.full_resolution
