@@ -67,31 +67,40 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
         assert abs(s.slope_deg - truth.slope_deg) <= 2.0, (s.centre_W, s.slope_deg, truth.slope_deg)
 
 
-def _top_site_truly_safe(seed: int, detector: str) -> bool:
+# Measured with the shipped model (README, Results); a floor just below it.
+NETWORK_TOP_SITE_SAFE_OF_20 = 14
+
+
+def _top_site_truly_safe(seed: int, *detectors: str) -> dict[str, bool]:
+    """Per detector: is the pipeline's top site on hazardous.yaml safe in the truth?"""
     spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
     frames, built = render_imaging_window(spec)
-    config = HdaConfig(
-        detector=detector, site_finder=spec.hda.site_finder, n_orb_features=spec.hda.sfm_features
-    )
-    res = HdaPipeline(config).run(frames)
-    if not res.sites:
-        return False
-    c = res.sites[0].centre_W
-    return bool(built.terrain.footprint(c[0], c[1], radius_m=5.0).is_safe())
+    out = {}
+    for detector in detectors:
+        config = HdaConfig(
+            detector=detector,
+            site_finder=spec.hda.site_finder,
+            n_orb_features=spec.hda.sfm_features,
+        )
+        res = HdaPipeline(config).run(frames)
+        c = res.sites[0].centre_W if res.sites else None
+        out[detector] = c is not None and bool(
+            built.terrain.footprint(c[0], c[1], radius_m=5.0).is_safe()
+        )
+    return out
 
 
 def test_labels_top_site_on_hazardous_is_truly_safe():
-    assert _top_site_truly_safe(1, "labels")
+    assert _top_site_truly_safe(1, "labels")["labels"]
 
 
 @pytest.mark.slow
 def test_labels_top_site_truly_safe_for_19_of_20_seeds():
-    labels = [_top_site_truly_safe(k, "labels") for k in range(20)]
-    classical = [_top_site_truly_safe(k, "classical") for k in range(20)]
-    print(
-        f"\ntop site truly safe on hazardous.yaml: labels {sum(labels)}/20, classical {sum(classical)}/20"
-    )
-    assert sum(labels) >= 19
+    runs = [_top_site_truly_safe(k, "labels", "classical", "network") for k in range(20)]
+    n = {d: sum(r[d] for r in runs) for d in runs[0]}
+    print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
+    assert n["labels"] >= 19
+    assert n["network"] >= NETWORK_TOP_SITE_SAFE_OF_20
 
 
 def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
