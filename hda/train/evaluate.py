@@ -31,11 +31,12 @@ import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.config import HdaConfig
 from hda.types import Frame
 
 N = 5
 ROCK_BINS = ((0.3, 0.5), (0.5, 1.0), (1.0, float("inf")))
-VFDE_M = 10.0  # HdaConfig.vfde_m: the site size the metrics ask about
+VFDE_M = HdaConfig.vfde_m  # the site size the metrics ask about: the pipeline's default
 
 
 def vfde_kernel(meta: dict, vfde_m: float = VFDE_M) -> np.ndarray:

@@ -215,7 +215,7 @@ def choose_safe_bias(
     any pair reaches the pixel target (precision >= target at recall >= min_safe_recall).
     """
     from hda.network import NetworkDetector
-    from hda.train.evaluate import vfde_kernel
+    from hda.train.evaluate import clear_sites, vfde_kernel
 
     det = NetworkDetector(model_path)
     imgs, labs, metas = load_split(data_dir, split)
@@ -230,7 +230,7 @@ def choose_safe_bias(
         x, in_size = det.preprocess(img)
         logits = det.session.run([det.output_name], {det.input_name: x})[0][0]
         truth_safe = lab == L.SAFE
-        truth_site = cv2.erode(truth_safe.astype(np.uint8), ker, borderValue=0) > 0
+        truth_site = clear_sites(truth_safe, ker)
         n_safe += int(truth_safe.sum())
         n_sites += int(truth_site.sum())
         up = det.upsample(logits, in_size, (x.shape[3], x.shape[2]))

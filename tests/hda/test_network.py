@@ -138,26 +138,31 @@ def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96), n_test=0):
     (root / "splits.json").write_text(json.dumps(splits))
 
 
-def test_smoke_training_and_export_round_trip(tmp_path):
-    torch = pytest.importorskip(
-        "torch", reason="training needs the train extra: pip install -e '.[train]'"
-    )
+def tiny_training(data_dir, out, steps: int) -> dict:
+    """A few training steps on a `_tiny_dataset` (64 px crops, 1 thread): the record."""
+    pytest.importorskip("torch", reason="training needs the train extra: pip install -e '.[train]'")
     pytest.importorskip("onnx")
-    from hda.train.model import HazardNet
     from hda.train.train import train
 
-    _tiny_dataset(tmp_path / "ds")
-    out = tmp_path / "m.onnx"
-    rec = train(
-        tmp_path / "ds",
+    return train(
+        data_dir,
         out,
-        steps=3,
+        steps=steps,
         minutes=None,
         batch=2,
         crop=(64, 64),
         threads=1,
         log=lambda *a: None,
     )
+
+
+def test_smoke_training_and_export_round_trip(tmp_path):
+    torch = pytest.importorskip("torch", reason="training needs the train extra")
+    from hda.train.model import HazardNet
+
+    _tiny_dataset(tmp_path / "ds")
+    out = tmp_path / "m.onnx"
+    rec = tiny_training(tmp_path / "ds", out, steps=3)
     assert rec["steps"] == 3 and rec["onnx_max_abs_diff"] < 1e-4
     # Round trip by hand: the saved torch weights against onnxruntime.
     m = HazardNet()

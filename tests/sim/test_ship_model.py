@@ -2,14 +2,13 @@
 test floors, and they agree with each other."""
 
 import json
-import shutil
 
 import pytest
 
 from hda.network import NetworkDetector
 from sim.cli import main
 from sim.ship_model import ship
-from tests.hda.test_network import _tiny_dataset
+from tests.hda.test_network import _tiny_dataset, tiny_training
 
 
 def test_missing_run_folder_is_a_one_line_input_error(tmp_path, capsys):
@@ -21,24 +20,10 @@ def test_missing_run_folder_is_a_one_line_input_error(tmp_path, capsys):
 
 
 def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
-    pytest.importorskip("torch", reason="training needs the train extra")
-    pytest.importorskip("onnx")
-    from hda.train.train import train
-
     _tiny_dataset(tmp_path / "ds", n_test=1)
     run = tmp_path / "run"
     run.mkdir()
-    rec = train(
-        tmp_path / "ds",
-        run / "m.onnx",
-        steps=2,
-        minutes=None,
-        batch=2,
-        crop=(64, 64),
-        threads=1,
-        log=lambda *a: None,
-    )
-    shutil.copy(run / "m.onnx", run / "hazard_mnv2.onnx")
+    rec = tiny_training(tmp_path / "ds", run / "hazard_mnv2.onnx", steps=2)
     (run / "model_card.json").write_text(json.dumps({"training": rec}))
     dest = tmp_path / "models"
 
