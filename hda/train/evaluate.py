@@ -167,12 +167,14 @@ def load_items(data_dir, split: str):
         yield img, lab, json.loads((data / "meta" / f"{i}.json").read_text())
 
 
-def evaluate(data_dir, model_path=None, split="test", classical=True) -> dict:
-    """Network (and classical baseline) metrics on a split; adds image and seed counts."""
+def evaluate(data_dir, model_path=None, split="test", classical=True, safe_bias=None) -> dict:
+    """Network (and classical baseline) metrics on a split; adds image and seed counts.
+
+    safe_bias: an operating point other than the model's calibrated one."""
     from hda.detectors import ClassicalDetector
     from hda.network import NetworkDetector
 
-    dets = {"network": NetworkDetector(model_path)}
+    dets = {"network": NetworkDetector(model_path, safe_logit_bias=safe_bias)}
     if classical:
         dets["classical"] = ClassicalDetector()
     res = evaluate_detectors(load_items(data_dir, split), dets)
@@ -319,8 +321,9 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
     ap.add_argument("--split", default="test")
     ap.add_argument("--no-classical", action="store_true")
+    ap.add_argument("--safe-bias", type=float, default=None, help="override the operating point")
     args = ap.parse_args(argv)
-    res = evaluate(args.data, args.model, args.split, not args.no_classical)
+    res = evaluate(args.data, args.model, args.split, not args.no_classical, args.safe_bias)
     print(json.dumps({k: v for k, v in res.items()}, indent=1, default=str))
     return 0
 

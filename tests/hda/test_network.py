@@ -236,3 +236,13 @@ def test_scenario_network_options_reach_the_detector():
     det = det.pipeline.detector
     assert det.safe_logit_bias == float(det.metadata["safe_logit_bias"])
     assert not det.full_resolution
+
+
+def test_evaluate_at_another_operating_point(tmp_path):
+    from hda.train.evaluate import evaluate
+
+    _tiny_dataset(tmp_path / "ds")
+    never = evaluate(tmp_path / "ds", None, "val", classical=False, safe_bias=100.0)
+    always = evaluate(tmp_path / "ds", None, "val", classical=False, safe_bias=-100.0)
+    assert never["network"]["safe_recall"] == 0.0 and never["network"]["site_precision"] is None
+    assert always["network"]["safe_recall"] == 1.0
