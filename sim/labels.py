@@ -5,6 +5,12 @@ the terrain's truth rasters (craters, stamped rocks, shadows, slope); rock geoms
 straight from the segmentation pass. Priority where classes overlap: rock, shadow,
 crater, steep slope, safe (a shadowed crater floor looks like a shadow).
 
+A crater is labelled where it is a hazard at the scale of a landing site
+(`crater_is_hazard`): a crater up to one VFDE across whose relief reaches the 0.3 m
+tolerance, or a larger one whose bowl is still that deep over a VFDE-sized piece of it.
+Large, shallow, degraded craters are landable inside (their steep walls, if any, are
+SLOPE), so they are not CRATER.
+
 Class ids are hda's (`hda.labels`), so the `labels` detector and the network's training
 targets speak the same language as the simulator.
 """
@@ -15,16 +21,35 @@ import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.config import HdaConfig
 from sim.camera import RenderedFrame
 from sim.terrain import Terrain
 
 # A rock counts as a hazard label from two thirds of the 0.3 m tolerance (a 0.25 m rock on
 # a gentle swell already breaks it); smaller ones are everywhere and harmless.
 LABEL_MIN_ROCK_HEIGHT_M = 0.2
-# A crater counts when its floor lies at least this deep below its rim.
+# A crater counts when its relief at the site scale (see `crater_is_hazard`) is this much.
 LABEL_MIN_CRATER_RELIEF_M = 0.3
+# The site scale: the VFDE the HDA looks for (the truth safety map's footprint too).
+LABEL_CRATER_SITE_M = HdaConfig.vfde_m
 # Local slope is measured over this baseline (a footpad-to-footpad scale).
 SLOPE_BASELINE_M = 2.0
+
+
+def crater_is_hazard(diameter_m, relief_m, site_m: float = LABEL_CRATER_SITE_M):
+    """Whether craters (arrays of diameter and rim-crest-to-floor-plus-rim relief) are
+    hazards: their relief seen by a site of ``site_m`` across reaches the 0.3 m tolerance.
+
+    A site at least as large as the crater holds all of its relief. Inside a larger bowl a
+    site sees the bowl's curvature: the height of a paraboloid of depth h and diameter D
+    above its best plane over a disc of diameter s is h (s/D)^2 / 2 (a cosine bowl's, at
+    its floor, 1.23 h (s/D)^2), so the relief a site sees is taken as
+    relief * min(1, (s/D)^2). A 40 m degraded crater 1.6 m deep is landable inside
+    (0.1 m at a 10 m site); a fresh one (7.8 m deep) is not.
+    """
+    d = np.asarray(diameter_m, float)
+    seen_m = np.asarray(relief_m, float) * np.minimum(1.0, (site_m / d) ** 2)
+    return seen_m >= LABEL_MIN_CRATER_RELIEF_M
 
 
 class TruthLabeller:
@@ -57,7 +82,8 @@ class TruthLabeller:
         craters = terrain.craters
         if craters:
             relief = np.array([c.depth_m + c.rim_height_m for c in craters])
-            deep = np.concatenate([relief >= LABEL_MIN_CRATER_RELIEF_M, [False]])
+            diameter = np.array([c.diameter_m for c in craters])
+            deep = np.concatenate([crater_is_hazard(diameter, relief), [False]])
             raster[deep[terrain.crater_id]] = L.CRATER  # crater_id -1 picks the False
         if shadows:
             shadow = terrain.shadow_mask(sun_elevation_deg, sun_azimuth_deg)
