@@ -37,6 +37,7 @@ from hda.types import Frame
 N = 5
 ROCK_BINS = ((0.3, 0.5), (0.5, 1.0), (1.0, float("inf")))
 VFDE_M = HdaConfig.vfde_m  # the site size the metrics ask about: the pipeline's default
+BOUNDARY_PX = 2.0  # a false-safe pixel this near a predicted hazard is a boundary error
 
 
 def vfde_kernel(meta: dict, vfde_m: float = VFDE_M) -> np.ndarray:
@@ -79,12 +80,19 @@ class _Acc:
         self.rock = {b: [0, 0, 0] for b in ROCK_BINS}  # found rock class, found any, total
         self.crater = {"all": [0, 0], "over_5m": [0, 0]}
         self.sites = [0, 0, 0]  # predicted clear, of those truly clear, truly clear
+        self.false_safe_near = 0  # false-safe pixels within BOUNDARY_PX of a predicted hazard
         self.times = []
 
     def add(self, pred, truth, meta):
         self.conf += np.bincount(
             truth.astype(np.int64).ravel() * N + pred.ravel(), minlength=N * N
         ).reshape(N, N)
+        pred_safe = pred == L.SAFE
+        # Distance of each predicted-safe pixel to the nearest predicted hazard pixel.
+        to_hazard = cv2.distanceTransform(pred_safe.astype(np.uint8), cv2.DIST_L2, 5)
+        self.false_safe_near += int(
+            ((truth != L.SAFE) & pred_safe & (to_hazard <= BOUNDARY_PX)).sum()
+        )
         ker = vfde_kernel(meta)
         ps, ts = clear_sites(pred == L.SAFE, ker), clear_sites(truth == L.SAFE, ker)
         self.sites[0] += int(ps.sum())
@@ -133,6 +141,15 @@ class _Acc:
             "rock_counts": {},
             "crater_recall": {k: (v[0] / v[1] if v[1] else None) for k, v in self.crater.items()},
             "crater_counts": {k: v[1] for k, v in self.crater.items()},
+            "false_safe": {
+                "by_truth_class": {
+                    L.NAMES[i]: float(c[i, L.SAFE] / max(c[:, L.SAFE].sum(), 1))
+                    for i in L.HAZARD_CLASSES
+                },
+                f"within_{BOUNDARY_PX:g}px_of_predicted_hazard": float(
+                    self.false_safe_near / max(c[1:, L.SAFE].sum(), 1)
+                ),
+            },
             "confusion_truth_rows": c.tolist(),
         }
         for b, (f, a, n) in self.rock.items():
@@ -212,6 +229,19 @@ def _init(record) -> str:
 def _shipped(record) -> str:
     cmd = record.get("shipped_by")
     return f"; every number below comes from `{cmd}`" if cmd else ""
+
+
+def _false_safe(m: dict) -> str:
+    fs = m.get("false_safe")
+    if not fs:
+        return ""
+    share = ", ".join(f"{k} {v:.3f}" for k, v in fs["by_truth_class"].items())
+    near = next(v for k, v in fs.items() if k.startswith("within_"))
+    return (
+        f"False-safe pixels of the network, as shares of its predicted-safe pixels, by truth "
+        f"class: {share}; {near:.2f} of them lie within {BOUNDARY_PX:g} px of a predicted "
+        "hazard (outlines a little off), the rest in hazards missed whole.\n"
+    )
 
 
 def _fmt(v):
@@ -294,6 +324,7 @@ Object counts: rocks {rc}; craters {cc}.
 | --- | --- | --- |
 {table}
 
+{_false_safe(n)}
 Targets (issue 6): safe-pixel precision >= 0.99, rock recall over 1 m >= 0.95, crater
 recall over 5 m >= 0.9, better than the classical detector on every class.
 Clear-site metrics: a pixel is a clear site when the 10 m VFDE disc centred there (its image

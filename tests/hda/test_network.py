@@ -112,6 +112,24 @@ def test_clear_vfde_sites_of_a_nadir_view():
     assert clear.sum() == inner.sum() - ker.sum()
 
 
+def test_false_safe_pixels_split_into_boundary_errors_and_missed_hazards():
+    from hda.train.evaluate import _Acc
+
+    truth = np.zeros((96, 128), np.uint8)
+    pred = truth.copy()
+    truth[20:30, 20:30] = L.ROCK
+    pred[21:29, 21:29] = L.ROCK  # the rock's outline 1 px too small: 36 false-safe pixels
+    truth[60:64, 100:104] = L.CRATER  # a crater missed whole, far from any predicted hazard
+    acc = _Acc()
+    acc.add(pred, truth, NADIR_META)
+    fs = acc.result()["false_safe"]
+    n_pred_safe = truth.size - 64
+    assert fs["by_truth_class"]["rock"] == pytest.approx(36 / n_pred_safe)
+    assert fs["by_truth_class"]["crater"] == pytest.approx(16 / n_pred_safe)
+    assert fs["by_truth_class"]["shadow"] == 0.0
+    assert fs["within_2px_of_predicted_hazard"] == pytest.approx(36 / 52)
+
+
 def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96), n_test=0):
     """Synthetic images with bright discs as 'rocks' (no rendering)."""
     rng = np.random.default_rng(1)
