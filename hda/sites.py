@@ -28,7 +28,7 @@ class QuadtreeFinder:
     aspect ratio, which roughly matches the along-track foreshortening of a 45 deg view)
     until it is homogeneous (all free or all hazard) or too small to split. Free leaves
     whose smaller side is at least min_size_px are candidates. Homogeneity is an O(1)
-    lookup in the integral image of the mask.
+    lookup in the integral image of the mask, and each level is done at once (`decompose`).
 
     A single quadtree only finds free cells aligned to its grid: on a 1024 px image a
     VFDE-sized free area must fill a whole 64 x 48 px quadrant. With ``shifts`` > 1 the
@@ -47,23 +47,36 @@ class QuadtreeFinder:
         self.shifts = max(1, int(shifts))
 
     def decompose(self, mask: np.ndarray) -> list[tuple[int, int, int, int, bool]]:
-        """Leaf cells (x0, y0, w, h, free) of the quadtree of a hazard mask."""
+        """Leaf cells (x0, y0, w, h, free) of the quadtree of a hazard mask, by level.
+
+        Level by level and vectorised: a split halves every column and row interval
+        (floor half first), so the cells of a level are the product of its column and
+        row partitions; those still being split are ``alive``."""
         h, w = mask.shape
-        ii = cv2.integral(mask.astype(np.uint8))
-        cells, stack = [], [(0, 0, w, h)]
-        while stack:
-            x0, y0, cw, ch = stack.pop()
-            n = int(ii[y0 + ch, x0 + cw] - ii[y0, x0 + cw] - ii[y0 + ch, x0] + ii[y0, x0])
-            if n == 0 or n == cw * ch or min(cw, ch) < 2 * self.min_cell_px:
-                cells.append((x0, y0, cw, ch, n == 0))
-                continue
-            w1, h1 = cw // 2, ch // 2
-            stack += [
-                (x0, y0, w1, h1),
-                (x0 + w1, y0, cw - w1, h1),
-                (x0, y0 + h1, w1, ch - h1),
-                (x0 + w1, y0 + h1, cw - w1, ch - h1),
-            ]
+        m8 = mask.view(np.uint8) if mask.dtype == bool else (mask != 0).astype(np.uint8)
+        ii = cv2.integral(m8)  # int32: enough for any image
+        xs, ys = np.array([0, w]), np.array([0, h])  # the level's cell edges
+        alive = np.ones((1, 1), bool)
+        cells = []
+        while alive.any():
+            x0, x1, y0, y1 = xs[:-1], xs[1:], ys[:-1], ys[1:]
+            n = ii[np.ix_(y1, x1)] - ii[np.ix_(y0, x1)] - ii[np.ix_(y1, x0)] + ii[np.ix_(y0, x0)]
+            cw, ch = (x1 - x0)[None, :], (y1 - y0)[:, None]
+            small = np.minimum(cw, ch) < 2 * self.min_cell_px
+            leaf = alive & ((n == 0) | (n == cw * ch) | small)
+            r, c = np.nonzero(leaf)
+            cells += zip(
+                x0[c].tolist(),
+                y0[r].tolist(),
+                (x1 - x0)[c].tolist(),
+                (y1 - y0)[r].tolist(),
+                (n[r, c] == 0).tolist(),
+                strict=True,
+            )
+            alive &= ~leaf
+            xs = np.sort(np.concatenate([xs, x0 + (x1 - x0) // 2]))
+            ys = np.sort(np.concatenate([ys, y0 + (y1 - y0) // 2]))
+            alive = alive.repeat(2, axis=0).repeat(2, axis=1)
         return cells
 
     def find(self, mask, min_size_px, cells_out=None):

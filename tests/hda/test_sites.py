@@ -28,6 +28,41 @@ def test_quadtree_cells_tile_the_image_and_free_cells_are_free():
             assert not m[y0 : y0 + h, x0 : x0 + w].any()
 
 
+def _reference_quadtree(mask, min_cell_px):
+    """The paper's recursion, written plainly: split a mixed cell into four until it is
+    homogeneous or too small."""
+    leaves = []
+
+    def split(x0, y0, cw, ch):
+        cell = mask[y0 : y0 + ch, x0 : x0 + cw]
+        if not cell.any() or cell.all() or min(cw, ch) < 2 * min_cell_px:
+            leaves.append((x0, y0, cw, ch, not cell.any()))
+            return
+        w1, h1 = cw // 2, ch // 2
+        split(x0, y0, w1, h1)
+        split(x0 + w1, y0, cw - w1, h1)
+        split(x0, y0 + h1, w1, ch - h1)
+        split(x0 + w1, y0 + h1, cw - w1, ch - h1)
+
+    split(0, 0, mask.shape[1], mask.shape[0])
+    return leaves
+
+
+@pytest.mark.parametrize("shape, min_cell", [((480, 640), 8), ((97, 131), 3), ((768, 1024), 4)])
+def test_quadtree_leaves_match_the_plain_recursion(shape, min_cell):
+    for seed in range(3):
+        m = disks_mask(shape, n=40, seed=seed)
+        m[:: 7 + seed, ::11] = True  # isolated hazard pixels: a deep tree
+        got = QuadtreeFinder(min_cell).decompose(m)
+        assert sorted(got) == sorted(_reference_quadtree(m, min_cell))
+        assert len(got) == len(set(got))
+    # A view with offsets (the shifted grids) decomposes like a copy of it.
+    view = m[5:, 3:]
+    assert sorted(QuadtreeFinder(min_cell).decompose(view)) == sorted(
+        _reference_quadtree(np.ascontiguousarray(view), min_cell)
+    )
+
+
 @pytest.mark.parametrize("finder", [QuadtreeFinder(8), DistanceTransformFinder(50)])
 def test_candidates_are_hazard_free_and_big_enough(finder):
     m = disks_mask()
