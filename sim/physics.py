@@ -4,6 +4,12 @@
 throttle range) and the attitude torques, advances one timestep, and burns propellant
 (mdot = -T / (Isp g0)), updating the body's mass and inertia. Named accessors give the
 true state in W, like dm_control's Physics.
+
+Where nothing can touch the ground (`enable_contacts(False)`), the state moves to the
+world's flight model, the lander alone, and moves back when contacts are enabled again:
+the full world spends most of a step placing its hundreds of static rock geoms. The
+lander's dynamics are the same in both, so a run is bit for bit the one the full model
+alone would fly (tests/sim/test_physics.py).
 """
 
 from __future__ import annotations
@@ -19,6 +25,9 @@ from sim.world import World
 G0_MPS2 = 9.80665
 # The dynamics' mass is refreshed when it is this far from the burn's (0.005 % of the lander).
 _MASS_UPDATE_KG = 0.05
+# The integration state (time, qpos, qvel, act, warm start, controls, applied forces): the
+# same size in the full world and the flight model (same body, joint and actuators).
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 @dataclass(frozen=True)
@@ -49,8 +58,21 @@ class Physics:
     ):
         self.world = world
         self.model = world.model
-        self.data = mujoco.MjData(self.model)
-        self._spare = mujoco.MjData(self.model)  # mj_setConst uses an MjData as workspace
+        self._full = mujoco.MjData(self.model)
+        self._flight_model = world.flight_model
+        self._flight = mujoco.MjData(world.flight_model) if world.flight_model else None
+        self._live = self._full  # the MjData that holds the state now
+        self._live_model = self.model
+        self._full_stale = False  # the flight model has moved on since the last sync
+        models = [self.model] + ([world.flight_model] if world.flight_model else [])
+        # mj_setConst uses an MjData of its model as workspace: a spare per model.
+        self._spare = {id(m): mujoco.MjData(m) for m in models}
+        self._const_stale: set[int] = set()  # models whose mj_setConst waits for a switch
+        n_state = mujoco.mj_stateSize(self.model, _STATE)
+        if world.flight_model and mujoco.mj_stateSize(world.flight_model, _STATE) != n_state:
+            raise RuntimeError("the flight model's state does not match the world's")
+        self._before_last = np.empty(n_state)
+        self._now = np.empty_like(self._before_last)
         lan = world.spec.lander
         self.thrust_scale = float(thrust_scale)
         self.isp_s = float(isp_s if isp_s is not None else lan.isp_s)
@@ -68,12 +90,31 @@ class Physics:
         self._inertia_per_kg = world.inertia_per_kg.copy()
         ap = world.spec.approach
         yaw = math.radians(ap.yaw_deg)
-        self.data.qpos[0:3] = ap.position_m
-        self.data.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-        self.data.qvel[0:3] = ap.velocity_mps
-        self.data.qvel[3:6] = ap.angular_velocity_radps
+        d = self._full
+        d.qpos[0:3] = ap.position_m
+        d.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        d.qvel[0:3] = ap.velocity_mps
+        d.qvel[3:6] = ap.angular_velocity_radps
         self._set_mass(self.dry_mass_kg + self.propellant_kg)
-        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_forward(self.model, d)
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The full world's MjData (ground, rocks, contacts; what the camera renders),
+        brought up to date with the state."""
+        if self._full_stale:
+            self._sync_full()
+        return self._full
+
+    def _sync_full(self) -> None:
+        """The full world as if it had flown: derived quantities (frames, positions) of
+        the state before the last step, as mj_step leaves them, and the current state."""
+        full = self._full
+        mujoco.mj_setState(self.model, full, self._before_last, _STATE)
+        mujoco.mj_forward(self.model, full)
+        mujoco.mj_getState(self._flight_model, self._flight, self._now, _STATE)
+        mujoco.mj_setState(self.model, full, self._now, _STATE)
+        self._full_stale = False
 
     # ---------------------------------------------------------------- stepping
     def step(self, thrust_N: float, torque_B_Nm: np.ndarray, n_steps: int = 1) -> None:
@@ -97,9 +138,19 @@ class Physics:
             self.fuel_exhausted = True
         tau = np.nan_to_num(np.asarray(torque_B_Nm, float), nan=0.0)
         np.clip(tau, -self.torque_max_Nm, self.torque_max_Nm, out=tau)
-        self.data.ctrl[self._engine] = actual
-        self.data.ctrl[self._torque_idx] = tau
-        mujoco.mj_step(self.model, self.data, n_steps)
+        d = self._live
+        d.ctrl[self._engine] = actual
+        d.ctrl[self._torque_idx] = tau
+        if d is self._full:
+            mujoco.mj_step(self.model, d, n_steps)
+        else:
+            if n_steps > 1:
+                mujoco.mj_step(self._flight_model, d, n_steps - 1)
+            # MuJoCo leaves positions, frames and contacts of the state *before* the last
+            # step in MjData; the full world, synced later, must show that one too.
+            mujoco.mj_getState(self._flight_model, d, self._before_last, _STATE)
+            mujoco.mj_step(self._flight_model, d, 1)
+            self._full_stale = True
         self.thrust_N = actual
         self.propellant_kg -= burn
         self.propellant_used_kg += burn
@@ -108,19 +159,41 @@ class Physics:
             self._set_mass(mass_kg)
 
     def enable_contacts(self, enabled: bool) -> None:
-        """Switch collision detection on or off (off only where nothing can touch)."""
+        """Switch collision detection on or off (off only where nothing can touch).
+
+        Off, the state moves to the flight model (when the world has one); on, back."""
         flag = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         if enabled:
             self.model.opt.disableflags &= ~flag
+            if self._live is not self._full:
+                if self._full_stale:
+                    self._sync_full()
+                self._switch(self.model, self._full)
         else:
             self.model.opt.disableflags |= flag
+            if self._flight is not None and self._live is self._full:
+                mujoco.mj_getState(self.model, self._full, self._now, _STATE)
+                mujoco.mj_setState(self._flight_model, self._flight, self._now, _STATE)
+                self._switch(self._flight_model, self._flight)
+
+    def _switch(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Fly ``model`` from now on (its constants brought up to date first)."""
+        if id(model) in self._const_stale:
+            mujoco.mj_setConst(model, self._spare[id(model)])
+            self._const_stale.discard(id(model))
+        self._live_model, self._live = model, data
+        self._full_stale = False
 
     def _set_mass(self, mass_kg: float) -> None:
         # Without mj_setConst a free body keeps its old mass matrix (FIELD-NOTES section 1).
-        # mj_setConst costs ~70 us with this model, so it runs only when the mass moved.
-        self.model.body_mass[self._body] = mass_kg
-        self.model.body_inertia[self._body] = self._inertia_per_kg * mass_kg
-        mujoco.mj_setConst(self.model, self._spare)
+        # mj_setConst costs ~70 us with the full world, so it runs only when the mass
+        # moved, and only for the model that flies (the other's waits for the switch).
+        for m in [self.model] + ([self._flight_model] if self._flight_model else []):
+            m.body_mass[self._body] = mass_kg
+            m.body_inertia[self._body] = self._inertia_per_kg * mass_kg
+            self._const_stale.add(id(m))
+        mujoco.mj_setConst(self._live_model, self._spare[id(self._live_model)])
+        self._const_stale.discard(id(self._live_model))
 
     @property
     def propellant_model_kg(self) -> float:
@@ -128,35 +201,37 @@ class Physics:
         return self.mass_kg - self.dry_mass_kg
 
     # ---------------------------------------------------------------- accessors
+    # The lander's state comes from the model that flies (its body and joint have the same
+    # ids in both); pads and contacts need the full world.
     @property
     def time_s(self) -> float:
         """Simulation time [s]."""
-        return float(self.data.time)
+        return float(self._live.time)
 
     @property
     def r_W(self) -> np.ndarray:
         """Centre of mass position in W [m]."""
-        return self.data.xipos[self._body].copy()
+        return self._live.xipos[self._body].copy()
 
     @property
     def v_W(self) -> np.ndarray:
         """COM velocity in W [m/s] (free joint: linear velocity is in the world frame)."""
-        return self.data.qvel[0:3].copy()
+        return self._live.qvel[0:3].copy()
 
     @property
     def q_WB(self) -> np.ndarray:
         """Attitude quaternion (w, x, y, z), body to world."""
-        return self.data.qpos[3:7].copy()
+        return self._live.qpos[3:7].copy()
 
     @property
     def R_WB(self) -> np.ndarray:
         """Body-to-world rotation matrix."""
-        return self.data.xmat[self._body].reshape(3, 3).copy()
+        return self._live.xmat[self._body].reshape(3, 3).copy()
 
     @property
     def omega_B(self) -> np.ndarray:
         """Angular velocity in B [rad/s] (free joint: angular velocity is in the body frame)."""
-        return self.data.qvel[3:6].copy()
+        return self._live.qvel[3:6].copy()
 
     @property
     def mass_kg(self) -> float:

@@ -6,7 +6,11 @@ terrain texture from the truth shadow mask), and a 6-DOF
 lander: a free body with explicit mass and inertia, four legs with footpads, a main
 engine pushing along +z_B, three body-axis torque actuators and the canted camera.
 
-Only `sim.physics` steps the model; this module builds it and names its parts.
+A second, tiny model holds the lander alone (`World.flight_model`): with no ground geoms
+to place every step it is several times cheaper, and `sim.physics` flies it wherever
+nothing can touch the ground (the lander's dynamics are the same, bit for bit).
+
+Only `sim.physics` steps the models; this module builds them and names their parts.
 """
 
 from __future__ import annotations
@@ -55,6 +59,9 @@ class World:
     torque_actuators: tuple[int, int, int]
     inertia_per_kg: np.ndarray  # body inertia / mass at build (scaled as propellant burns)
     build_s: dict[str, float] = field(default_factory=dict)
+    # The lander alone (same body, joint and actuators, no ground): flown high up. None:
+    # the full model flies everywhere.
+    flight_model: mujoco.MjModel | None = None
 
 
 def lander_inertia_kgm2(spec: ScenarioSpec, mass_kg: float) -> np.ndarray:
@@ -135,6 +142,33 @@ def _lander_xml(spec: ScenarioSpec) -> tuple[str, LanderGeometry]:
     return xml, geom
 
 
+def _options_xml(spec: ScenarioSpec) -> str:
+    return (
+        '<compiler angle="radian" autolimits="true"/>'
+        f'<option timestep="{spec.sim.physics_dt_s}" gravity="0 0 -1.62" integrator="implicitfast"/>'
+    )
+
+
+def _actuators_xml(spec: ScenarioSpec) -> str:
+    t_max, tau = spec.lander.thrust_max_N, spec.lander.torque_max_Nm
+    torques = "".join(
+        f'<general name="torque_{a}" site="engine" gear="0 0 0 {g}" ctrlrange="{-tau} {tau}"/>'
+        for a, g in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1"))
+    )
+    return (
+        f'<actuator><general name="engine" site="engine" gear="0 0 1 0 0 0" '
+        f'ctrlrange="0 {t_max * 2}"/>{torques}</actuator>'
+    )
+
+
+def _flight_model(spec: ScenarioSpec, lander_xml: str) -> mujoco.MjModel:
+    """The lander alone: the world's options, body and actuators, in the same order."""
+    return mujoco.MjModel.from_xml_string(
+        f'<mujoco model="lander_flight">{_options_xml(spec)}'
+        f"<worldbody>{lander_xml}</worldbody>{_actuators_xml(spec)}</mujoco>"
+    )
+
+
 def _v(x) -> str:
     return " ".join(f"{float(v):.9g}" for v in x)
 
@@ -186,8 +220,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
     tex_repeat_fine = 1
     xml = f"""
 <mujoco model="lunar_lander">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{spec.sim.physics_dt_s}" gravity="0 0 -1.62" integrator="implicitfast"/>
+  {_options_xml(spec)}
   <visual>
     <global offwidth="{max(cam.width_px, 640)}" offheight="{max(cam.height_px, 480)}"/>
     <headlight active="false" ambient="0 0 0" diffuse="0 0 0" specular="0 0 0"/>
@@ -221,12 +254,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
     {"".join(rock_xml)}
     {lander_xml}
   </worldbody>
-  <actuator>
-    <general name="engine" site="engine" gear="0 0 1 0 0 0" ctrlrange="0 {spec.lander.thrust_max_N * 2}"/>
-    <general name="torque_x" site="engine" gear="0 0 0 1 0 0" ctrlrange="{-spec.lander.torque_max_Nm} {spec.lander.torque_max_Nm}"/>
-    <general name="torque_y" site="engine" gear="0 0 0 0 1 0" ctrlrange="{-spec.lander.torque_max_Nm} {spec.lander.torque_max_Nm}"/>
-    <general name="torque_z" site="engine" gear="0 0 0 0 0 1" ctrlrange="{-spec.lander.torque_max_Nm} {spec.lander.torque_max_Nm}"/>
-  </actuator>
+  {_actuators_xml(spec)}
 </mujoco>"""
     t1 = time.perf_counter()
     model = mujoco.MjModel.from_xml_string(xml)
@@ -267,6 +295,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         torque_actuators=tuple(
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"torque_{a}") for a in "xyz"
         ),
+        flight_model=_flight_model(spec, lander_xml),
     )
     world.build_s = {"xml_s": t1 - t0, "compile_s": t2 - t1, "fill_s": time.perf_counter() - t2}
     return world

@@ -82,3 +82,40 @@ def test_lander_with_a_leg_on_a_1m_rock_tips_or_tilts():
     )
     assert p.tilt_deg > 10.0
     assert p.contacts().rocks_touched
+
+
+def _fly_down(p, log_full_every=7):
+    """Descend from 30 m onto rocky ground with a varying command, contacts only below
+    5 m (as the loop does); the lander's state at every control step and, now and then,
+    what the full world shows (its pads, the camera's frame: what renders would see)."""
+    rng = np.random.default_rng(3)
+    trace, contacts = [], 0
+    for k in range(1500):
+        p.enable_contacts(p.r_W[2] < 5.0)
+        thrust = p.mass_kg * G_MOON * rng.uniform(0.5, 1.0)
+        p.step(thrust, rng.uniform(-30, 30, 3), n_steps=int(rng.integers(1, 11)))
+        trace += [p.time_s, *p.r_W, *p.v_W, *p.q_WB, *p.omega_B, p.mass_kg]
+        if k % log_full_every == 0:
+            d = p.data
+            trace += [*p.pad_positions_W().ravel(), *d.cam_xpos.ravel(), d.ncon]
+            contacts += d.ncon
+    return np.array(trace), contacts
+
+
+def test_flight_model_flies_the_full_world_bit_for_bit():
+    import dataclasses
+
+    world = build(
+        small_spec(
+            "approach.position_m=[0,0,30]",
+            "approach.velocity_mps=[1,0,-2]",
+            "terrain.rocks.abundance_k=0.1",
+            "terrain.rocks.geom_min_diameter_m=0.3",
+        )
+    ).world
+    assert world.flight_model is not None and world.flight_model.ngeom < 20 < world.model.ngeom
+    fast, _ = _fly_down(Physics(world))
+    full_only, contacts = _fly_down(Physics(dataclasses.replace(world, flight_model=None)))
+    assert fast.shape == full_only.shape
+    assert np.array_equal(fast, full_only)
+    assert contacts > 0  # it did land: the contact phase is in the comparison
