@@ -123,15 +123,26 @@ def vfde_extent_px(u, v, vfde_m, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0, n_bounda
     Returns:
         (width_px, height_px): the image bounding box of the projected disk.
     """
-    c = backproject_to_plane([[u, v]], K, R_WC, r_W, normal_W, d_m)[0]
-    if not np.all(np.isfinite(c)):
-        return float("nan"), float("nan")
+    ext = vfde_extents_px([[u, v]], vfde_m, K, R_WC, r_W, normal_W, d_m, n_boundary)[0]
+    return float(ext[0]), float(ext[1])
+
+
+def vfde_extents_px(uv, vfde_m, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0, n_boundary=72):
+    """`vfde_extent_px` for many centre pixels at once: (N, 2) widths and heights (NaN
+    where a pixel's ray misses the plane)."""
+    c = backproject_to_plane(np.asarray(uv, float).reshape(-1, 2), K, R_WC, r_W, normal_W, d_m)
+    ok = np.all(np.isfinite(c), axis=1)
+    out = np.full((len(c), 2), np.nan)
+    if not ok.any():
+        return out
     e1, e2 = _plane_basis(normal_W)
     a = np.linspace(0.0, 2 * np.pi, n_boundary, endpoint=False)
-    ring = c + 0.5 * vfde_m * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
-    uv, _ = project(ring, K, R_WC, r_W)
-    ext = uv.max(axis=0) - uv.min(axis=0)
-    return float(ext[0]), float(ext[1])
+    offsets = 0.5 * vfde_m * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+    rings = (c[ok][:, None, :] + offsets[None]).reshape(-1, 3)
+    uv_ring, _ = project(rings, K, R_WC, r_W)
+    uv_ring = uv_ring.reshape(-1, n_boundary, 2)
+    out[ok] = uv_ring.max(axis=1) - uv_ring.min(axis=1)
+    return out
 
 
 def region_on_plane(boundary_px, centre_px, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0):

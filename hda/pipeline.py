@@ -88,13 +88,16 @@ class HdaPipeline:
     def _min_size_px(self, frame: Frame, shape) -> float:
         """Smallest VFDE extent over the image (z = 0): a prefilter for the finders."""
         h, w = shape
-        sizes = []
-        for v in np.linspace(0, h - 1, 5):
-            for u in np.linspace(0, w - 1, 5):
-                ew, eh = fp.vfde_extent_px(u, v, self.config.vfde_m, frame.K, frame.R_WC, frame.r_W)
-                if np.isfinite(ew):
-                    sizes.append(min(ew, eh))
-        return 0.8 * min(sizes) if sizes else 8.0
+        vv, uu = np.meshgrid(np.linspace(0, h - 1, 5), np.linspace(0, w - 1, 5), indexing="ij")
+        ext = fp.vfde_extents_px(
+            np.column_stack([uu.ravel(), vv.ravel()]),
+            self.config.vfde_m,
+            frame.K,
+            frame.R_WC,
+            frame.r_W,
+        )
+        sizes = ext.min(axis=1)[np.isfinite(ext).all(axis=1)]
+        return 0.8 * float(sizes.min()) if sizes.size else 8.0
 
     def run(self, frames: Sequence[Frame], reachable: Reachable | None = None) -> HdaResult:
         """Run HDA on a window of frames.

@@ -34,6 +34,24 @@ def test_exact_footprint_130_px_across_92_along():
     assert h_px == pytest.approx(92, abs=3)
 
 
+def test_vfde_extents_of_many_pixels_at_once():
+    # Nadir camera 100 m up, f = 1000 px: a 10 m disc is 100 px across everywhere.
+    K = np.array([[1000.0, 0, 499.5], [0, 1000.0, 499.5], [0, 0, 1]])
+    R_WC = np.diag([1.0, -1.0, -1.0])
+    uv = [[0.0, 0.0], [499.5, 499.5], [999.0, 300.0]]
+    ext = fp.vfde_extents_px(uv, 10.0, K, R_WC, [0.0, 0.0, 100.0])
+    np.testing.assert_allclose(ext, 100.0, rtol=2e-3)  # 72 boundary points: cos(pi/72)
+    # The paper's 45 deg view: a pixel above the horizon sees no ground.
+    R_WC, r_W = paper_pose()
+    ext = fp.vfde_extents_px(
+        [[PAPER_K[0, 2], PAPER_K[1, 2]], [1296.0, -20000.0]], 10.0, PAPER_K, R_WC, r_W
+    )
+    assert ext[0] == pytest.approx(
+        fp.vfde_extent_px(PAPER_K[0, 2], PAPER_K[1, 2], 10.0, PAPER_K, R_WC, r_W)
+    )
+    assert np.isnan(ext[1]).all()
+
+
 def test_backprojection_roundtrip():
     R_WC, r_W = paper_pose()
     uv = np.array([[0.0, 0.0], [2591.0, 1943.0], [100.0, 1500.0]])
