@@ -52,6 +52,32 @@ def bench_hda(
     }
 
 
+def bench_quadtree_shifts(frames, shifts=(1, 2, 4), n_runs=50, config: HdaConfig | None = None):
+    """Time the quadtree finder alone on the mask of a window's reference frame, for
+    grids shifted ``shifts`` times per axis (1: the paper's single tree).
+
+    Returns: [(shifts, grids, mean_s, n_candidates)], and the mask's hazard fraction.
+    """
+    import time
+
+    from hda.sites import QuadtreeFinder
+
+    pipe = HdaPipeline(config or HdaConfig(detector="labels", site_finder="quadtree"))
+    res = pipe.run(frames)
+    mask = res.diagnostics.mask
+    ref = frames[res.diagnostics.ref_index]
+    min_px = pipe.min_size_px(ref, mask.shape)
+    rows = []
+    for k in shifts:
+        finder = QuadtreeFinder(pipe.config.quadtree_min_cell_px, k)
+        finder.find(mask, min_px)
+        t0 = time.perf_counter()
+        for _ in range(n_runs):
+            cands = finder.find(mask, min_px)
+        rows.append((k, k * k, (time.perf_counter() - t0) / n_runs, len(cands)))
+    return rows, float(mask.mean())
+
+
 def format_table(d: dict) -> str:
     """A text table like the paper's Table 1 (average time over n runs, per stage)."""
     w, h = d["image_px"]

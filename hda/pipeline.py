@@ -85,7 +85,7 @@ class HdaPipeline:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kx + 1, 2 * ky + 1))
         return cv2.dilate(hazard.astype(np.uint8), k).astype(bool)
 
-    def _min_size_px(self, frame: Frame, shape) -> float:
+    def min_size_px(self, frame: Frame, shape) -> float:
         """Smallest VFDE extent over the image (z = 0): a prefilter for the finders."""
         h, w = shape
         vv, uu = np.meshgrid(np.linspace(0, h - 1, 5), np.linspace(0, w - 1, 5), indexing="ij")
@@ -152,7 +152,7 @@ class HdaPipeline:
 
         t = time.perf_counter()
         cells = []
-        cands = self.finder.find(mask, self._min_size_px(ref, mask.shape), cells)
+        cands = self.finder.find(mask, self.min_size_px(ref, mask.shape), cells)
         cands = cands[: c.max_candidates]
         timings["site_finding"] = time.perf_counter() - t
         diag.update(quadtree_cells=cells, candidates=cands)

@@ -90,6 +90,12 @@ def bench_hda(args) -> int:
             cfg = HdaConfig(detector="labels", site_finder=finder, n_orb_features=n_features)
             print(f"-- site finder {finder}, {n_features} ORB features")
             print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
+    from hda.bench import bench_quadtree_shifts
+
+    rows, hazard = bench_quadtree_shifts(frames)
+    print(f"-- quadtree alone on the reference frame's mask ({100 * hazard:.0f} % hazard)")
+    for k, grids, mean_s, n in rows:
+        print(f"   {grids:>2} grid(s) ({k} per axis): {1e3 * mean_s:6.1f} ms, {n} candidates")
     from hda.network import ModelError, bench_network
 
     try:

@@ -124,3 +124,13 @@ def test_bench_table(approach):
     for s in STAGES:
         assert s in t
     assert d["stages"]["total"]["mean_s"] > 0
+
+
+def test_bench_quadtree_shifts(approach):
+    from hda.bench import bench_quadtree_shifts
+
+    rows, hazard = bench_quadtree_shifts(approach, shifts=(1, 4), n_runs=1)
+    assert [r[:2] for r in rows] == [(1, 1), (4, 16)]
+    assert 0.0 < hazard < 1.0
+    assert rows[1][3] >= 1  # this window has free area: the pooled grids find some
+    assert all(r[2] > 0 for r in rows)
