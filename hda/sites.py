@@ -34,8 +34,8 @@ class QuadtreeFinder:
     VFDE-sized free area must fill a whole 64 x 48 px quadrant. With ``shifts`` > 1 the
     decomposition is repeated on grids shifted by fractions of the image (``shifts`` per
     axis) and the free cells of all of them are pooled, a cell whose centre lies inside
-    an already kept one being dropped. On rendered 1024 x 768 masks: 1 grid 4 ms and 75
-    free cells, 4 grids 17 ms and 121, 16 grids 72 ms and 199.
+    an already kept one being dropped. On a rendered 1024 x 768 mask (`lander bench hda`):
+    1 grid 1.4 ms, 4 grids 5.7 ms, 16 grids 27 ms.
 
     Args:
         min_cell_px: cells are not split below this side.
