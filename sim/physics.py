@@ -64,10 +64,9 @@ class Physics:
         self._live = self._full  # the MjData that holds the state now
         self._live_model = self.model
         self._full_stale = False  # the flight model has moved on since the last sync
-        models = [self.model] + ([world.flight_model] if world.flight_model else [])
+        self._models = [self.model] + ([world.flight_model] if world.flight_model else [])
         # mj_setConst uses an MjData of its model as workspace: a spare per model.
-        self._spare = {id(m): mujoco.MjData(m) for m in models}
-        self._const_stale: set[int] = set()  # models whose mj_setConst waits for a switch
+        self._spare = {id(m): mujoco.MjData(m) for m in self._models}
         n_state = mujoco.mj_stateSize(self.model, _STATE)
         if world.flight_model and mujoco.mj_stateSize(world.flight_model, _STATE) != n_state:
             raise RuntimeError("the flight model's state does not match the world's")
@@ -172,28 +171,29 @@ class Physics:
         else:
             self.model.opt.disableflags |= flag
             if self._flight is not None and self._live is self._full:
-                mujoco.mj_getState(self.model, self._full, self._now, _STATE)
-                mujoco.mj_setState(self._flight_model, self._flight, self._now, _STATE)
-                self._switch(self._flight_model, self._flight)
+                full, flight = self._full, self._flight
+                mujoco.mj_getState(self.model, full, self._now, _STATE)
+                mujoco.mj_setState(self._flight_model, flight, self._now, _STATE)
+                # Until its first step the flight model shows the frames the full world
+                # shows (the accessors read them): those of the state before the last step.
+                flight.xipos[:], flight.xmat[:] = full.xipos, full.xmat
+                self._switch(self._flight_model, flight)
 
     def _switch(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """Fly ``model`` from now on (its constants brought up to date first)."""
-        if id(model) in self._const_stale:
-            mujoco.mj_setConst(model, self._spare[id(model)])
-            self._const_stale.discard(id(model))
+        """Fly ``model`` from now on, its mass constants brought up to date first (the
+        model that flies gets them at each mass update; the other one here, once)."""
+        mujoco.mj_setConst(model, self._spare[id(model)])
         self._live_model, self._live = model, data
         self._full_stale = False
 
     def _set_mass(self, mass_kg: float) -> None:
         # Without mj_setConst a free body keeps its old mass matrix (FIELD-NOTES section 1).
         # mj_setConst costs ~70 us with the full world, so it runs only when the mass
-        # moved, and only for the model that flies (the other's waits for the switch).
-        for m in [self.model] + ([self._flight_model] if self._flight_model else []):
+        # moved, and only for the model that flies (the other's runs at the switch).
+        for m in self._models:
             m.body_mass[self._body] = mass_kg
             m.body_inertia[self._body] = self._inertia_per_kg * mass_kg
-            self._const_stale.add(id(m))
         mujoco.mj_setConst(self._live_model, self._spare[id(self._live_model)])
-        self._const_stale.discard(id(self._live_model))
 
     @property
     def propellant_model_kg(self) -> float:

@@ -92,6 +92,7 @@ def _fly_down(p, log_full_every=7):
     trace, contacts = [], 0
     for k in range(1500):
         p.enable_contacts(p.r_W[2] < 5.0)
+        trace += [*p.r_W, *p.R_WB.ravel()]  # read right after a switch, before a step
         thrust = p.mass_kg * G_MOON * rng.uniform(0.5, 1.0)
         p.step(thrust, rng.uniform(-30, 30, 3), n_steps=int(rng.integers(1, 11)))
         trace += [p.time_s, *p.r_W, *p.v_W, *p.q_WB, *p.omega_B, p.mass_kg]
