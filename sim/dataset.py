@@ -101,7 +101,7 @@ def _spec_for(base, seed: int, var: dict, vp: dict | None = None, size=(IMAGE_W,
 def _project_truth(terrain, frame, label: np.ndarray) -> tuple[list, list]:
     """Truth rocks (tall, >= 0.3 m) and hazardous craters in view, with pixel centre and
     size."""
-    from sim.labels import crater_is_hazard
+    from sim.labels import hazardous_craters
 
     h, w = label.shape
     K = frame.K
@@ -136,8 +136,7 @@ def _project_truth(terrain, frame, label: np.ndarray) -> tuple[list, list]:
             )
     craters = []
     if len(terrain.crater_d_m):
-        relief = terrain.crater_depth_m + terrain.crater_rim_m
-        sel = np.flatnonzero(crater_is_hazard(terrain.crater_d_m, relief))
+        sel = np.flatnonzero(hazardous_craters(terrain))
         if sel.size:
             xy = terrain.crater_xy_m[sel]
             zc = terrain.elevation(xy[:, 0], xy[:, 1])

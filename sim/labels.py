@@ -52,6 +52,11 @@ def crater_is_hazard(diameter_m, relief_m, site_m: float = LABEL_CRATER_SITE_M):
     return seen_m >= LABEL_MIN_CRATER_RELIEF_M
 
 
+def hazardous_craters(terrain: Terrain) -> np.ndarray:
+    """`crater_is_hazard` for every crater of a terrain (bool per crater)."""
+    return crater_is_hazard(terrain.crater_d_m, terrain.crater_depth_m + terrain.crater_rim_m)
+
+
 class TruthLabeller:
     """Per-scenario truth rasters, prepared once, then a label image per frame.
 
@@ -79,11 +84,8 @@ class TruthLabeller:
         gy, gx = np.gradient(z_s, grid.posting_m)
         slope_deg = np.degrees(np.arctan(np.hypot(gx, gy)))
         raster[slope_deg > max_slope_deg] = L.SLOPE
-        craters = terrain.craters
-        if craters:
-            relief = np.array([c.depth_m + c.rim_height_m for c in craters])
-            diameter = np.array([c.diameter_m for c in craters])
-            deep = np.concatenate([crater_is_hazard(diameter, relief), [False]])
+        if len(terrain.crater_d_m):
+            deep = np.concatenate([hazardous_craters(terrain), [False]])
             raster[deep[terrain.crater_id]] = L.CRATER  # crater_id -1 picks the False
         if shadows:
             shadow = terrain.shadow_mask(sun_elevation_deg, sun_azimuth_deg)
