@@ -12,6 +12,7 @@ Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
 - crater recall (all labelled craters and those over 5 m): a crater is found when at
   least 10 % of the pixels of a disc of 0.35 x its projected diameter around its centre
   are predicted CRATER (the crater must have >= 30 % truth CRATER pixels in that disc);
+  those over 5 m also by diameter (5-8, 8-12, 12-20, over 20 m);
 - clear VFDE sites, the question the HDA asks of the mask: a pixel is a clear site when a
   VFDE disc (10 m) centred there holds only safe pixels (the safe mask eroded by the
   disc's image at the image centre, `vfde_kernel`); site precision is how often a site
@@ -36,8 +37,17 @@ from hda.types import Frame
 
 N = 5
 ROCK_BINS = ((0.3, 0.5), (0.5, 1.0), (1.0, float("inf")))
+# Crater recall over 5 m, split by diameter (which sizes the detector misses).
+CRATER_BINS = ((5.0, 8.0), (8.0, 12.0), (12.0, 20.0), (20.0, float("inf")))
+
+
+def _bin_key(lo: float, hi: float) -> str:
+    return f"{lo:g}-{hi:g}m" if np.isfinite(hi) else f"over_{lo:g}m"
+
+
 VFDE_M = HdaConfig.vfde_m  # the site size the metrics ask about: the pipeline's default
 BOUNDARY_PX = 2.0  # a false-safe pixel this near a predicted hazard is a boundary error
+NEAR_KEY = f"within_{BOUNDARY_PX:g}px_of_predicted_hazard"
 
 
 def vfde_kernel(meta: dict, vfde_m: float = VFDE_M) -> np.ndarray:
@@ -78,7 +88,9 @@ class _Acc:
     def __init__(self):
         self.conf = np.zeros((N, N), np.int64)
         self.rock = {b: [0, 0, 0] for b in ROCK_BINS}  # found rock class, found any, total
-        self.crater = {"all": [0, 0], "over_5m": [0, 0]}
+        self.crater = {"all": [0, 0], "over_5m": [0, 0]} | {
+            _bin_key(*b): [0, 0] for b in CRATER_BINS
+        }
         self.sites = [0, 0, 0]  # predicted clear, of those truly clear, truly clear
         self.false_safe_near = 0  # false-safe pixels within BOUNDARY_PX of a predicted hazard
         self.times = []
@@ -94,7 +106,7 @@ class _Acc:
             ((truth != L.SAFE) & pred_safe & (to_hazard <= BOUNDARY_PX)).sum()
         )
         ker = vfde_kernel(meta)
-        ps, ts = clear_sites(pred == L.SAFE, ker), clear_sites(truth == L.SAFE, ker)
+        ps, ts = clear_sites(pred_safe, ker), clear_sites(truth == L.SAFE, ker)
         self.sites[0] += int(ps.sum())
         self.sites[1] += int((ps & ts).sum())
         self.sites[2] += int(ts.sum())
@@ -117,7 +129,9 @@ class _Acc:
             if m.sum() < 4 or (truth[sl][m] == L.CRATER).mean() < 0.3:
                 continue
             found = int((pred[sl][m] == L.CRATER).mean() >= 0.1)
-            for k in ("all",) + (("over_5m",) if c["diameter_m"] > 5.0 else ()):
+            d = c["diameter_m"]
+            bins = tuple(_bin_key(lo, hi) for lo, hi in CRATER_BINS if lo < d <= hi)
+            for k in ("all",) + (("over_5m",) if d > 5.0 else ()) + bins:
                 self.crater[k][0] += found
                 self.crater[k][1] += 1
 
@@ -146,9 +160,7 @@ class _Acc:
                     L.NAMES[i]: float(c[i, L.SAFE] / max(c[:, L.SAFE].sum(), 1))
                     for i in L.HAZARD_CLASSES
                 },
-                f"within_{BOUNDARY_PX:g}px_of_predicted_hazard": float(
-                    self.false_safe_near / max(c[1:, L.SAFE].sum(), 1)
-                ),
+                NEAR_KEY: float(self.false_safe_near / max(c[1:, L.SAFE].sum(), 1)),
             },
             "confusion_truth_rows": c.tolist(),
         }
@@ -236,7 +248,7 @@ def _false_safe(m: dict) -> str:
     if not fs:
         return ""
     share = ", ".join(f"{k} {v:.3f}" for k, v in fs["by_truth_class"].items())
-    near = next(v for k, v in fs.items() if k.startswith("within_"))
+    near = fs[NEAR_KEY]
     return (
         f"False-safe pixels of the network, as shares of its predicted-safe pixels, by truth "
         f"class: {share}; {near:.2f} of them lie within {BOUNDARY_PX:g} px of a predicted "

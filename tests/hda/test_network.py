@@ -130,6 +130,27 @@ def test_false_safe_pixels_split_into_boundary_errors_and_missed_hazards():
     assert fs["within_2px_of_predicted_hazard"] == pytest.approx(36 / 52)
 
 
+def test_crater_recall_by_diameter():
+    from hda.train.evaluate import _Acc
+
+    truth = np.zeros((96, 128), np.uint8)
+    pred = truth.copy()
+    truth[10:30, 10:30] = L.CRATER  # a 6 m crater, found
+    pred[15:25, 15:25] = L.CRATER
+    truth[50:80, 60:90] = L.CRATER  # a 15 m crater, missed
+    meta = dict(NADIR_META)
+    meta["craters"] = [
+        {"u": 19.5, "v": 19.5, "diameter_m": 6.0, "diameter_px": 20.0},
+        {"u": 74.5, "v": 64.5, "diameter_m": 15.0, "diameter_px": 30.0},
+    ]
+    acc = _Acc()
+    acc.add(pred, truth, meta)
+    r = acc.result()
+    assert r["crater_recall"]["over_5m"] == 0.5
+    assert r["crater_recall"]["5-8m"] == 1.0 and r["crater_recall"]["12-20m"] == 0.0
+    assert r["crater_recall"]["8-12m"] is None and r["crater_counts"]["over_20m"] == 0
+
+
 def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96), n_test=0):
     """Synthetic images with bright discs as 'rocks' (no rendering)."""
     rng = np.random.default_rng(1)
