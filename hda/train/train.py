@@ -71,14 +71,39 @@ def scan_new(data_dir, split: str, known: set):
     return imgs, labs, ids
 
 
-def class_weights(labels, power=0.5, max_w=10.0) -> np.ndarray:
-    """(freq_median / freq) ** power, clipped: rare hazard classes weigh more."""
+def class_weights(labels, power=0.5, max_w=10.0, scale: dict | None = None) -> np.ndarray:
+    """(freq_median / freq) ** power, clipped: rare hazard classes weigh more; then each
+    class named in scale ({"crater": 1.5}) is multiplied by its factor."""
     counts = np.zeros(N_CLASSES)
     for lab in labels:
         counts += np.bincount(lab.ravel(), minlength=N_CLASSES)[:N_CLASSES]
     freq = np.maximum(counts / counts.sum(), 1e-6)
     w = (np.median(freq) / freq) ** power
-    return np.clip(w / w.min(), 1.0, max_w)
+    w = np.clip(w / w.min(), 1.0, max_w)
+    by_name = {v: k for k, v in L.NAMES.items()}
+    for name, factor in (scale or {}).items():
+        w[by_name[name]] *= float(factor)
+    return w
+
+
+def parse_class_scale(items) -> dict:
+    """["crater=1.5", ...] -> {"crater": 1.5}; ValueError naming the bad item."""
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or name not in L.NAMES.values():
+            raise ValueError(
+                f"--class-scale {item!r}: expected CLASS=FACTOR, CLASS one of "
+                f"{', '.join(L.NAMES.values())}"
+            )
+        try:
+            factor = float(value)
+        except ValueError:
+            factor = float("nan")
+        if not factor > 0:
+            raise ValueError(f"--class-scale {item!r}: FACTOR must be a positive number")
+        out[name] = factor
+    return out
 
 
 class CropSampler:
@@ -333,12 +358,14 @@ def train(
     refresh_every: int = 0,
     safe_w: float = 1.0,
     hazard_w: float = 3.0,
+    class_scale: dict | None = None,
 ) -> dict:
     """Train, export, calibrate, evaluate; returns the training record (also in the card).
 
     init: a state dict (.pt) to start from (fine-tuning); refresh_every: every so many
     steps, add the training images that appeared in data_dir/meta since the start (a
-    dataset still being rendered); safe_w, hazard_w: the binary safe-vs-hazard term."""
+    dataset still being rendered); safe_w, hazard_w: the binary safe-vs-hazard term;
+    class_scale: factors on the computed class weights ({"crater": 1.5})."""
     torch = require_torch()
     torch.set_num_threads(int(threads))
     torch.manual_seed(seed)
@@ -347,7 +374,7 @@ def train(
     imgs, labs, metas = load_split(data_dir, "train")
     if not imgs:
         raise ValueError(f"{data_dir}: no training images (splits.json 'train' is empty)")
-    weights = class_weights(labs)
+    weights = class_weights(labs, scale=class_scale)
     log(f"train images {len(imgs)}, class weights {np.round(weights, 2).tolist()}")
     known = {m["id"] for m in metas if "id" in m}
     train_ids: list = []
@@ -434,6 +461,7 @@ def train(
         "train_s": train_s,
         "final_loss": float(np.mean(losses[-50:])) if losses else None,
         "class_weights": weights.tolist(),
+        "class_scale": dict(class_scale or {}),
         "augmentation": "random crops, horizontal and vertical flips, 90 deg rotations, gain, gamma, blur, noise",
         "params": int(sum(p.numel() for p in model.parameters())),
         "onnx_max_abs_diff": err,
@@ -491,6 +519,13 @@ def add_arguments(ap) -> None:
     ap.add_argument("--safe-weight", type=float, default=1.0, help="binary safe-vs-hazard term")
     ap.add_argument("--hazard-weight", type=float, default=3.0, help="hazard pixels in that term")
     ap.add_argument(
+        "--class-scale",
+        action="append",
+        default=[],
+        metavar="CLASS=FACTOR",
+        help="multiply a class's cross-entropy weight (repeatable), e.g. crater=1.5",
+    )
+    ap.add_argument(
         "--card",
         default=None,
         help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)",
@@ -512,6 +547,11 @@ def run(args) -> int:
             f"error: {data}: no splits.json (make one with `lander dataset --out {data} -n N`)",
             file=sys.stderr,
         )
+        return 2
+    try:
+        class_scale = parse_class_scale(args.class_scale)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     try:
         if args.evaluate:
@@ -539,6 +579,7 @@ def run(args) -> int:
             refresh_every=args.refresh_every,
             safe_w=args.safe_weight,
             hazard_w=args.hazard_weight,
+            class_scale=class_scale,
         )
     except (ImportError, ModelError) as e:
         print(f"error: {e}", file=sys.stderr)

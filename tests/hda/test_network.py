@@ -151,6 +151,32 @@ def test_crater_recall_by_diameter():
     assert r["crater_recall"]["8-12m"] is None and r["crater_counts"]["over_20m"] == 0
 
 
+def test_class_weights_rarer_weighs_more_and_scale_multiplies():
+    from hda.train.train import class_weights, parse_class_scale
+
+    lab = np.zeros((10, 10), np.uint8)
+    lab[:4] = L.ROCK  # 40 % rock
+    lab[4:5] = L.CRATER  # 10 % crater; shadow and slope absent
+    w = class_weights([lab])
+    assert w[L.CRATER] > w[L.ROCK] > w[L.SAFE] == 1.0
+    ws = class_weights([lab], scale=parse_class_scale(["crater=1.5", "rock=2"]))
+    np.testing.assert_allclose(ws / w, [1, 2, 1.5, 1, 1])
+    for bad in ("crater", "rocks=2", "crater=0", "crater=x"):
+        with pytest.raises(ValueError, match="--class-scale"):
+            parse_class_scale([bad])
+
+
+def test_train_cli_rejects_a_bad_class_scale(tmp_path, capsys):
+    from sim.cli import main
+
+    _tiny_dataset(tmp_path / "ds")
+    argv = ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "m.onnx")]
+    assert main(argv + ["--class-scale", "boulder=2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --class-scale 'boulder=2'") and "\n" not in err
+    assert not (tmp_path / "m.onnx").exists()
+
+
 def _tiny_dataset(root, n_train=3, n_val=1, size=(128, 96), n_test=0):
     """Synthetic images with bright discs as 'rocks' (no rendering)."""
     rng = np.random.default_rng(1)
