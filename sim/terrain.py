@@ -210,8 +210,8 @@ class FootprintTruth:
         normal: unit plane normal (+z up) in W.
         rock_ids: rocks touching the disc (grid cells), indices into `Terrain.rocks`.
         crater_ids: craters whose rim encloses some cell of the disc.
-        n_cells: grid cells in the disc.
-        fine: False when the disc leaves the fine grid and the coarse grid was used.
+        n_cells: grid nodes (or sample points) in the disc.
+        fine: False when the disc leaves the fine grid (sampled points, coarse beyond it).
     """
 
     slope_deg: float
@@ -385,25 +385,38 @@ class Terrain:
         """The true slope and hazards under a disc of ``radius_m`` centred at (x, y).
 
         Fits a total-least-squares plane to the top-surface nodes in the disc (the fine
-        grid; the coarse one if the disc leaves it) and measures heights above and below
-        it vertically.
+        grid's; where the disc leaves the fine grid, points at the fine posting on the
+        top surface there and the coarse grid's bilinear surface beyond) and measures
+        heights above and below it vertically.
         """
         on_fine = bool(
             self.fine.contains(x - radius_m, y - radius_m)
             and self.fine.contains(x + radius_m, y + radius_m)
         )
-        grid = self.fine.with_z(self.surface_m) if on_fine else self.coarse
-        p = grid.posting_m
-        i_lo, i_hi = _window(y - radius_m, y + radius_m, grid.y0_m, p, grid.ny)
-        j_lo, j_hi = _window(x - radius_m, x + radius_m, grid.x0_m, p, grid.nx)
-        yy = grid.y_m[i_lo:i_hi, None]
-        xx = grid.x_m[None, j_lo:j_hi]
-        disc = (xx - x) ** 2 + (yy - y) ** 2 <= radius_m**2 * (1 + 1e-9)
-        ii, jj = np.nonzero(disc)
-        if ii.size < 3:
+        if on_fine:
+            grid = self.fine.with_z(self.surface_m)
+            p = grid.posting_m
+            i_lo, i_hi = _window(y - radius_m, y + radius_m, grid.y0_m, p, grid.ny)
+            j_lo, j_hi = _window(x - radius_m, x + radius_m, grid.x0_m, p, grid.nx)
+            yy = grid.y_m[i_lo:i_hi, None]
+            xx = grid.x_m[None, j_lo:j_hi]
+            disc = (xx - x) ** 2 + (yy - y) ** 2 <= radius_m**2 * (1 + 1e-9)
+            ii, jj = np.nonzero(disc)
+            ii, jj = ii + i_lo, jj + j_lo
+            px, py, pz = grid.x_m[jj], grid.y_m[ii], grid.z_m[ii, jj]
+        else:
+            # The disc leaves the fine grid: sample it at the fine posting, the top surface
+            # where fine and the coarse grid's bilinear surface elsewhere (a few-metre disc
+            # holds too few 4 m coarse nodes to fit a plane to).
+            p = self.fine.posting_m
+            k = np.arange(-math.ceil(radius_m / p), math.ceil(radius_m / p) + 1) * p
+            dx, dy = np.meshgrid(k, k)
+            disc = dx**2 + dy**2 <= radius_m**2 * (1 + 1e-9)
+            px, py = x + dx[disc], y + dy[disc]
+            pz = self.top_elevation(px, py)
+        if px.size < 3:
             raise ValueError(f"footprint at ({x}, {y}) r={radius_m} m holds fewer than 3 nodes")
-        ii, jj = ii + i_lo, jj + j_lo
-        pts = np.column_stack([grid.x_m[jj], grid.y_m[ii], grid.z_m[ii, jj]])
+        pts = np.column_stack([px, py, pz])
         centroid = pts.mean(axis=0)
         d = pts - centroid
         _, vecs = np.linalg.eigh(d.T @ d)
@@ -413,11 +426,11 @@ class Terrain:
         above, below = max(0.0, float(height.max())), max(0.0, float(-height.min()))
         if on_fine:
             rid = np.unique(self.rock_id[ii, jj])
-            rid = rid[rid >= 0]
             cid = np.unique(self.crater_id[ii, jj])
         else:
-            rid = np.zeros(0, dtype=np.intp)
-            cid = np.unique(self.crater_id_coarse[ii, jj])
+            rid = np.unique(self.rock_at(px, py))
+            cid = np.unique(self.crater_at(px, py))
+        rid = rid[rid >= 0]
         cid = cid[cid >= 0]
         rock_h = float(self.rock_h_m[rid].max()) if rid.size else 0.0
         relief = max(above, below)
@@ -431,7 +444,7 @@ class Terrain:
             normal=(float(n[0]), float(n[1]), float(n[2])),
             rock_ids=tuple(int(r) for r in rid),
             crater_ids=tuple(int(c) for c in cid),
-            n_cells=int(ii.size),
+            n_cells=int(px.size),
             fine=on_fine,
         )
 

@@ -256,6 +256,23 @@ def test_footprint_of_a_tilted_plane():
     assert fp.n_cells == pytest.approx(math.pi * 25 / t.fine.posting_m**2, rel=0.02)
 
 
+def test_footprint_off_and_across_the_fine_grid_edge():
+    # A lander-sized disc (r 2.3 m) beyond the fine grid holds no more than one 4 m
+    # coarse node: the footprint samples the surface at the fine posting instead.
+    rock = PlacedRock(x_m=39.0, y_m=0.0, diameter_m=1.5)  # just inside the 40 m edge
+    t = build(seed=0, placed_rocks=(rock,), **SMALL, **FLAT)
+    slope = math.tan(math.radians(8.0))
+    t.surface_m = t.surface_m + t.fine.x_m[None, :] * slope
+    t.coarse = t.coarse.with_z(t.coarse.z_m + t.coarse.x_m[None, :] * slope)
+    outside = t.footprint(60.0, 10.0, radius_m=2.3)
+    assert not outside.fine and outside.slope_deg == pytest.approx(8.0, abs=1e-6)
+    assert outside.relief_m < 1e-9 and outside.is_safe() and not outside.rock_ids
+    assert outside.n_cells == pytest.approx(math.pi * 2.3**2 / t.fine.posting_m**2, rel=0.05)
+    across = t.footprint(40.5, 0.0, radius_m=2.3)  # the rock's side is on the fine grid
+    assert not across.fine and 0 in across.rock_ids and not across.is_safe()
+    assert across.rock_max_height_m == pytest.approx(0.75)
+
+
 # --------------------------------------------------------------------------- safety map
 def test_safety_map_agrees_with_footprint(default_terrain):
     t = default_terrain
