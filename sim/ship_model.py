@@ -1,7 +1,7 @@
 """Ship a trained hazard model: every number of the model card from one command.
 
     lander ship-model --run RUN_DIR --data DATA_DIR [--full-res-data DIR]
-        [--notes NOTES.md] [--latency] [--dest hda/models]
+        [--notes NOTES.md] [--safe-bias B] [--latency] [--dest hda/models]
 
 (here in `sim`, not in `hda.train`, because it renders the fixed evaluation set.)
 
@@ -10,7 +10,9 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
 
 1. copies the model to DEST (default: the package's ``hda/models``);
 2. chooses its operating point on the validation split of DATA_DIR
-   (`hda.train.train.calibrate`) and stores it in the ONNX metadata;
+   (`hda.train.train.calibrate`) and stores it in the ONNX metadata; ``--safe-bias B``
+   fixes the bias instead (say why in the notes: the card records both B and what the
+   rule chose, with the validation figures of each);
 3. evaluates it and the classical baseline on the test split (`hda.train.evaluate`);
 4. with ``--full-res-data`` (a `lander dataset --size 2592 1944` folder of test
    terrains), compares the input policies: resized to the 1024 px long side (the paper's)
@@ -33,6 +35,8 @@ import tempfile
 from pathlib import Path
 
 from hda.network import DEFAULT_MODEL
+from hda.train.train import SAFE_BIASES
+from hda.train.train import SITE_F_BETA as SITE_BETA
 
 EVAL_SEED = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
 EVAL_VIEWS = 3
@@ -48,6 +52,31 @@ POLICY_KEYS = (
     "median_detect_s",
 )
 FLOOR_KEYS = ("iou", "safe_precision", "site_precision", "site_recall", "rock_recall")
+
+
+def fix_operating_point(model, cal: dict, safe_bias: float) -> dict:
+    """The calibration record with the bias fixed at ``safe_bias`` (one of the biases of
+    its validation curve, dilation 0: `SAFE_BIASES`), written to the model's metadata;
+    what the rule chose is kept under ``rule_choice``."""
+    from hda.train.train import set_metadata
+
+    rows = cal["curve_dilation_bias_precision_recall_siteprecision_siterecall"]
+    row = next(r for r in rows if r[0] == 0 and abs(r[1] - safe_bias) < 1e-9)
+    keys = ("bias", "site_f_beta", "site_precision", "site_recall", "safe_precision")
+    out = dict(cal, rule_choice={k: cal[k] for k in keys + ("safe_recall",)})
+    out.update(
+        bias=float(safe_bias),
+        hazard_dilate_px=0,
+        safe_precision=row[2],
+        safe_recall=row[3],
+        site_precision=row[4],
+        site_recall=row[5],
+        fixed_by="lander ship-model --safe-bias",
+    )
+    b2 = SITE_BETA**2
+    out["site_f_beta"] = (1 + b2) * row[4] * row[5] / max(b2 * row[4] + row[5], 1e-12)
+    set_metadata(model, {"safe_logit_bias": float(safe_bias), "hazard_dilate_px": 0})
+    return out
 
 
 def quality_floors(net: dict, classical: dict) -> dict:
@@ -84,6 +113,7 @@ def ship(
     latency=False,
     threads=1,
     log=print,
+    safe_bias=None,
 ) -> dict:
     """Copy, calibrate, evaluate and document a trained model (see the module docstring).
 
@@ -102,6 +132,8 @@ def ship(
     shutil.copy(run_dir / DEFAULT_MODEL.name, model)
 
     cal = calibrate(model, data_dir, "val")
+    if safe_bias is not None:
+        cal = fix_operating_point(model, cal, safe_bias)
     record["safe_bias_calibration"] = cal
     log(
         f"operating point: safe-logit bias {cal['bias']} (val: site precision "
@@ -165,6 +197,7 @@ def ship(
             for k, v in (("run", run_dir), ("data", data_dir), ("full-res-data", full_res_data))
             if v
         )
+        + (f" --safe-bias {safe_bias}" if safe_bias is not None else "")
         + (" --latency" if latency else "")
     )
     write_card(dest, model, record, metrics)
@@ -179,6 +212,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
     ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")
     ap.add_argument("--notes", default=None, help="markdown notes for the card")
+    ap.add_argument(
+        "--safe-bias",
+        type=float,
+        default=None,
+        help="fix the operating point (a bias of the validation curve) instead of the rule's",
+    )
     ap.add_argument("--latency", action="store_true", help="time the network (idle machine)")
     ap.add_argument("--threads", type=int, default=1, help="onnxruntime threads for evaluation")
 
@@ -196,6 +235,13 @@ def run(args) -> int:
             raise InputError(str(path), opt, f"not found ({what})")
     if args.full_res_data and not (Path(args.full_res_data) / "splits.json").is_file():
         raise InputError(args.full_res_data, "--full-res-data", "not a `lander dataset` folder")
+    if args.safe_bias is not None and not any(abs(args.safe_bias - b) < 1e-9 for b in SAFE_BIASES):
+        raise InputError(
+            "lander ship-model",
+            "--safe-bias",
+            f"{args.safe_bias} is not on the calibration curve ({SAFE_BIASES[0]} to "
+            f"{SAFE_BIASES[-1]} in steps of {SAFE_BIASES[1] - SAFE_BIASES[0]})",
+        )
     ship(
         args.run,
         args.data,
@@ -204,6 +250,7 @@ def run(args) -> int:
         args.notes,
         args.latency,
         args.threads,
+        safe_bias=args.safe_bias,
     )
     return 0
 

@@ -220,7 +220,16 @@ def _cal(record) -> str:
         return "not calibrated"
     if "site_precision" not in c:  # a record from before the site rule
         return f"val pixel precision {c['safe_precision']:.3f} at recall {c['safe_recall']:.3f}"
-    return (
+    fixed = ""
+    if c.get("rule_choice"):
+        r = c["rule_choice"]
+        fixed = (
+            f"the bias is fixed by the shipper (`{c['fixed_by']}`, the notes say why); the rule "
+            f"alone chose {r['bias']} (val clear-site precision {r['site_precision']:.3f}, "
+            f"recall {r['site_recall']:.3f}, F {r['site_f_beta']:.3f}; at the fixed bias "
+            f"F {c['site_f_beta']:.3f}); "
+        )
+    return fixed + (
         f"on val: clear-site precision {c['site_precision']:.3f}, recall {c['site_recall']:.3f}; "
         f"safe-pixel precision {c['safe_precision']:.3f} at recall {c['safe_recall']:.3f}. "
         f"The pixel target (precision >= {c['pixel_target']} at recall >= "

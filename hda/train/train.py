@@ -29,6 +29,7 @@ from hda.train.evaluate import VFDE_M
 N_CLASSES = 5
 SAFE_PRECISION_TARGET = 0.99  # issue 6's safe-pixel precision target
 SITE_F_BETA = 0.5  # the operating point's precision weight (see choose_safe_bias)
+SAFE_BIASES = tuple(float(b) for b in np.arange(-2.0, 8.01, 0.25))  # the calibration curve
 
 
 def load_split(data_dir, split: str):
@@ -244,7 +245,7 @@ def choose_safe_bias(
 
     det = NetworkDetector(model_path)
     imgs, labs, metas = load_split(data_dir, split)
-    biases = np.arange(-2.0, 8.01, 0.25)
+    biases = np.asarray(SAFE_BIASES)
     dil = list(dilations)
     tp, pp = np.zeros((len(dil), len(biases))), np.zeros((len(dil), len(biases)))
     s_tp, s_pp = np.zeros_like(tp), np.zeros_like(tp)

@@ -40,3 +40,43 @@ def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
     net = floors["measured"]["network"]
     assert floors["safe_precision"] == pytest.approx(net["safe_precision"] - 0.005, abs=1e-4)
     assert set(floors["iou"]) == {"safe", "rock", "crater", "shadow", "slope"}
+
+
+def test_fixed_operating_point_is_stored_with_the_rules_choice(tmp_path):
+    _tiny_dataset(tmp_path / "ds", n_test=1)
+    run = tmp_path / "run"
+    run.mkdir()
+    rec = tiny_training(tmp_path / "ds", run / "hazard_mnv2.onnx", steps=2)
+    (run / "model_card.json").write_text(json.dumps({"training": rec}))
+    dest = tmp_path / "models"
+
+    out = ship(run, tmp_path / "ds", dest=dest, log=lambda *a: None, safe_bias=1.75)
+
+    cal = out["training"]["safe_bias_calibration"]
+    det = NetworkDetector(dest / "hazard_mnv2.onnx", intra_op_threads=1)
+    assert float(det.metadata["safe_logit_bias"]) == 1.75 == cal["bias"]
+    row = next(
+        r
+        for r in cal["curve_dilation_bias_precision_recall_siteprecision_siterecall"]
+        if r[:2] == [0, 1.75]
+    )
+    assert (cal["site_precision"], cal["site_recall"]) == (row[4], row[5])
+    assert "bias" in cal["rule_choice"] and cal["fixed_by"] == "lander ship-model --safe-bias"
+    text = (dest / "MODEL_CARD.md").read_text()
+    assert "--safe-bias 1.75" in text and "the rule alone chose" in text
+
+
+def test_a_bias_off_the_calibration_curve_is_refused_before_anything_is_written(
+    tmp_path, capsys
+):
+    _tiny_dataset(tmp_path / "ds", n_test=1)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model_card.json").write_text("{}")
+    (run / "hazard_mnv2.onnx").write_bytes(b"")
+    dest = tmp_path / "models"
+    argv = ["ship-model", "--run", str(run), "--data", str(tmp_path / "ds"), "--dest", str(dest)]
+    assert main(argv + ["--safe-bias", "0.3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--safe-bias" in err and "0.3" in err
+    assert not dest.exists()
