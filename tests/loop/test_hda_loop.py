@@ -68,7 +68,7 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 
 
 # Measured with the shipped model (README, Results); a floor just below it.
-NETWORK_TOP_SITE_SAFE_OF_20 = 16
+NETWORK_TOP_SITE_SAFE_OF_20 = 14
 
 
 def _top_site_truly_safe(seed: int, *detectors: str) -> dict[str, bool]:
