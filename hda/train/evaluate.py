@@ -224,8 +224,7 @@ def _cal(record) -> str:
     if c.get("rule_choice"):
         r = c["rule_choice"]
         fixed = (
-            f"the bias is fixed by the shipper (`{c['fixed_by']}`, the notes say why); the rule "
-            f"alone chose {r['bias']} (val clear-site precision {r['site_precision']:.3f}, "
+            f"that rule chose {r['bias']} (val clear-site precision {r['site_precision']:.3f}, "
             f"recall {r['site_recall']:.3f}, F {r['site_f_beta']:.3f}; at the fixed bias "
             f"F {c['site_f_beta']:.3f}); "
         )
@@ -237,6 +236,13 @@ def _cal(record) -> str:
         f" at any bias: the best precision with that recall is "
         f"{c['best_pixel_precision_at_min_recall']:.3f}"
     )
+
+
+def _chosen(record) -> str:
+    c = record.get("safe_bias_calibration") or {}
+    if c.get("rule_choice"):
+        return f"Fixed by the shipper (`{c['fixed_by']}`; the notes say why), not by the rule"
+    return "Chosen"
 
 
 def _init(record) -> str:
@@ -315,7 +321,7 @@ training images (rendered at 1024 x 768).
 Operating point: safe-logit bias {record.get("safe_bias_calibration", {}).get("bias")},
 hazard dilation {record.get("safe_bias_calibration", {}).get("hazard_dilate_px", 0)} px, stored
 in the ONNX metadata `safe_logit_bias`, `hazard_dilate_px` (a scenario can override the bias:
-`hda.network_safe_bias`). Chosen on the validation split by `hda.train.train.calibrate` for
+`hda.network_safe_bias`). {_chosen(record)} on the validation split by `hda.train.train.calibrate` for
 what the HDA asks of the mask: the highest F0.5 (precision weighted) of clear sites, the
 pixels where a 10 m VFDE disc holds only safe pixels, against the truth's clear sites;
 {_cal(record)}.

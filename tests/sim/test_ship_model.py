@@ -63,12 +63,12 @@ def test_fixed_operating_point_is_stored_with_the_rules_choice(tmp_path):
     assert (cal["site_precision"], cal["site_recall"]) == (row[4], row[5])
     assert "bias" in cal["rule_choice"] and cal["fixed_by"] == "lander ship-model --safe-bias"
     text = (dest / "MODEL_CARD.md").read_text()
-    assert "--safe-bias 1.75" in text and "the rule alone chose" in text
+    assert (
+        "--safe-bias 1.75" in text and "that rule chose" in text and "Fixed by the shipper" in text
+    )
 
 
-def test_a_bias_off_the_calibration_curve_is_refused_before_anything_is_written(
-    tmp_path, capsys
-):
+def test_a_bias_off_the_calibration_curve_is_refused_before_anything_is_written(tmp_path, capsys):
     _tiny_dataset(tmp_path / "ds", n_test=1)
     run = tmp_path / "run"
     run.mkdir()
