@@ -35,7 +35,7 @@ import tempfile
 from pathlib import Path
 
 from hda.network import DEFAULT_MODEL
-from hda.train.train import SAFE_BIASES
+from hda.train.train import SAFE_BIASES, set_metadata
 from hda.train.train import SITE_F_BETA as SITE_BETA
 
 EVAL_SEED = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
@@ -57,11 +57,11 @@ FLOOR_KEYS = ("iou", "safe_precision", "site_precision", "site_recall", "rock_re
 def fix_operating_point(model, cal: dict, safe_bias: float) -> dict:
     """The calibration record with the bias fixed at ``safe_bias`` (one of the biases of
     its validation curve, dilation 0: `SAFE_BIASES`), written to the model's metadata;
-    what the rule chose is kept under ``rule_choice``."""
-    from hda.train.train import set_metadata
-
+    what the rule chose is kept under ``rule_choice``. ValueError for a bias off it."""
     rows = cal["curve_dilation_bias_precision_recall_siteprecision_siterecall"]
-    row = next(r for r in rows if r[0] == 0 and abs(r[1] - safe_bias) < 1e-9)
+    row = next((r for r in rows if r[0] == 0 and abs(r[1] - safe_bias) < 1e-9), None)
+    if row is None:
+        raise ValueError(f"safe bias {safe_bias} is not on the calibration curve")
     keys = ("bias", "site_f_beta", "site_precision", "site_recall", "safe_precision")
     out = dict(cal, rule_choice={k: cal[k] for k in keys + ("safe_recall",)})
     out.update(
