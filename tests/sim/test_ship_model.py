@@ -19,12 +19,18 @@ def test_missing_run_folder_is_a_one_line_input_error(tmp_path, capsys):
     assert "Traceback" not in err
 
 
-def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
+def _trained_run(tmp_path):
+    """A `lander train --card` folder from a 2-step training on a tiny dataset (``ds``)."""
     _tiny_dataset(tmp_path / "ds", n_test=1)
     run = tmp_path / "run"
     run.mkdir()
     rec = tiny_training(tmp_path / "ds", run / "hazard_mnv2.onnx", steps=2)
     (run / "model_card.json").write_text(json.dumps({"training": rec}))
+    return run
+
+
+def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
+    run = _trained_run(tmp_path)
     dest = tmp_path / "models"
 
     out = ship(run, tmp_path / "ds", dest=dest, log=lambda *a: None)
@@ -43,11 +49,7 @@ def test_ship_writes_model_card_and_floors_that_agree(tmp_path):
 
 
 def test_fixed_operating_point_is_stored_with_the_rules_choice(tmp_path):
-    _tiny_dataset(tmp_path / "ds", n_test=1)
-    run = tmp_path / "run"
-    run.mkdir()
-    rec = tiny_training(tmp_path / "ds", run / "hazard_mnv2.onnx", steps=2)
-    (run / "model_card.json").write_text(json.dumps({"training": rec}))
+    run = _trained_run(tmp_path)
     dest = tmp_path / "models"
 
     out = ship(run, tmp_path / "ds", dest=dest, log=lambda *a: None, safe_bias=1.75)
