@@ -35,8 +35,7 @@ import tempfile
 from pathlib import Path
 
 from hda.network import DEFAULT_MODEL
-from hda.train.train import SAFE_BIASES, set_metadata
-from hda.train.train import SITE_F_BETA as SITE_BETA
+from hda.train.train import SAFE_BIASES, set_metadata, site_f_beta
 
 EVAL_SEED = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
 EVAL_VIEWS = 3
@@ -73,8 +72,7 @@ def fix_operating_point(model, cal: dict, safe_bias: float) -> dict:
         site_recall=row[5],
         fixed_by="lander ship-model --safe-bias",
     )
-    b2 = SITE_BETA**2
-    out["site_f_beta"] = (1 + b2) * row[4] * row[5] / max(b2 * row[4] + row[5], 1e-12)
+    out["site_f_beta"] = float(site_f_beta(row[4], row[5]))
     set_metadata(model, {"safe_logit_bias": float(safe_bias), "hazard_dilate_px": 0})
     return out
 

@@ -221,6 +221,12 @@ def export_onnx(torch, model, path, metadata: dict, opset=17) -> float:
     return err
 
 
+def site_f_beta(precision, recall, beta=SITE_F_BETA):
+    """F_beta of clear sites from their precision and recall (scalars or arrays)."""
+    b2 = beta * beta
+    return (1 + b2) * precision * recall / np.maximum(b2 * precision + recall, 1e-12)
+
+
 def choose_safe_bias(
     model_path,
     data_dir,
@@ -279,8 +285,7 @@ def choose_safe_bias(
                 s_tp[di, j] += (site & truth_site).sum()
     prec, rec = tp / np.maximum(pp, 1), tp / max(n_safe, 1)
     s_prec, s_rec = s_tp / np.maximum(s_pp, 1), s_tp / max(n_sites, 1)
-    b2 = beta * beta
-    f = (1 + b2) * s_prec * s_rec / np.maximum(b2 * s_prec + s_rec, 1e-12)
+    f = site_f_beta(s_prec, s_rec, beta)
     di, j = np.unravel_index(int(np.argmax(f)), f.shape)
     pixel_ok = (prec >= target) & (rec >= min_safe_recall)
     total = sum(lab.size for lab in labs)
