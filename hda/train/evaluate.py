@@ -17,7 +17,15 @@ Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
   VFDE disc (10 m) centred there holds only safe pixels (the safe mask eroded by the
   disc's image at the image centre, `vfde_kernel`); site precision is how often a site
   the detector calls clear is clear in the truth, site recall how many of the truth's
-  clear sites it finds.
+  clear sites it finds;
+- where the false-safe pixels lie: near a predicted hazard (an outline a little off), on
+  the truth hazard's outline (a hazard pixel with a safe 8-neighbour: the band where a
+  pixel-centre label and a mixed pixel disagree), and the safe-pixel precision with that
+  band not counted (the void band of PASCAL VOC's evaluation, one pixel wide here);
+- the truth's own ceilings for the pixel metric, detector-free: the safe-pixel precision of
+  the truth labels with every hazard outline one pixel in (4-neighbour erosion), and with
+  every hazard region under `SMALL_REGION_PX` pixels missed. A target above them asks for
+  outlines right to under a pixel, or for every such region found.
 """
 
 from __future__ import annotations
@@ -48,6 +56,9 @@ def _bin_key(lo: float, hi: float) -> str:
 VFDE_M = HdaConfig.vfde_m  # the site size the metrics ask about: the pipeline's default
 BOUNDARY_PX = 2.0  # a false-safe pixel this near a predicted hazard is a boundary error
 NEAR_KEY = f"within_{BOUNDARY_PX:g}px_of_predicted_hazard"
+SMALL_REGION_PX = 5  # the small-region ceiling: hazard regions under this many pixels missed
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_SQUARE = np.ones((3, 3), np.uint8)
 
 
 def vfde_kernel(meta: dict, vfde_m: float = VFDE_M) -> np.ndarray:
@@ -93,6 +104,10 @@ class _Acc:
         }
         self.sites = [0, 0, 0]  # predicted clear, of those truly clear, truly clear
         self.false_safe_near = 0  # false-safe pixels within BOUNDARY_PX of a predicted hazard
+        self.false_safe_outline = 0  # false-safe pixels on a truth hazard's outline
+        # Detector-free ceilings: [safe, truth-safe] pixels of the two label oracles.
+        self.oracle_outline = [0, 0]
+        self.oracle_small = [0, 0]
         self.times = []
 
     def add(self, pred, truth, meta):
@@ -105,8 +120,20 @@ class _Acc:
         self.false_safe_near += int(
             ((truth != L.SAFE) & pred_safe & (to_hazard <= BOUNDARY_PX)).sum()
         )
+        truth_safe = truth == L.SAFE
+        hazard = (~truth_safe).astype(np.uint8)
+        outline = (hazard > 0) & (cv2.dilate(truth_safe.astype(np.uint8), _SQUARE) > 0)
+        self.false_safe_outline += int((outline & pred_safe).sum())
+        n_safe = int(truth_safe.sum())
+        self.oracle_outline[0] += int((cv2.erode(hazard, _CROSS) == 0).sum())
+        self.oracle_outline[1] += n_safe
+        _, comp, stats, _ = cv2.connectedComponentsWithStats(hazard, connectivity=8)
+        small = stats[:, cv2.CC_STAT_AREA] < SMALL_REGION_PX
+        small[0] = False  # component 0 is the safe background
+        self.oracle_small[0] += n_safe + int(small[comp].sum())
+        self.oracle_small[1] += n_safe
         ker = vfde_kernel(meta)
-        ps, ts = clear_sites(pred_safe, ker), clear_sites(truth == L.SAFE, ker)
+        ps, ts = clear_sites(pred_safe, ker), clear_sites(truth_safe, ker)
         self.sites[0] += int(ps.sum())
         self.sites[1] += int((ps & ts).sum())
         self.sites[2] += int(ts.sum())
@@ -161,6 +188,16 @@ class _Acc:
                     for i in L.HAZARD_CLASSES
                 },
                 NEAR_KEY: float(self.false_safe_near / max(c[1:, L.SAFE].sum(), 1)),
+                "on_truth_outline": float(self.false_safe_outline / max(c[1:, L.SAFE].sum(), 1)),
+            },
+            "safe_precision_outline_void": float(
+                tp[L.SAFE] / max(c[:, L.SAFE].sum() - self.false_safe_outline, 1)
+            ),
+            "truth_ceilings": {
+                "safe_precision_outlines_1px_in": self.oracle_outline[1]
+                / max(self.oracle_outline[0], 1),
+                f"safe_precision_regions_under_{SMALL_REGION_PX}px_missed": self.oracle_small[1]
+                / max(self.oracle_small[0], 1),
             },
             "confusion_truth_rows": c.tolist(),
         }
@@ -264,11 +301,27 @@ def _false_safe(m: dict) -> str:
         return ""
     share = ", ".join(f"{k} {v:.3f}" for k, v in fs["by_truth_class"].items())
     near = fs[NEAR_KEY]
-    return (
+    text = (
         f"False-safe pixels of the network, as shares of its predicted-safe pixels, by truth "
         f"class: {share}; {near:.2f} of them lie within {BOUNDARY_PX:g} px of a predicted "
         "hazard (outlines a little off), the rest in hazards missed whole.\n"
     )
+    if "on_truth_outline" in fs:
+        text += (
+            f"{fs['on_truth_outline']:.2f} of them are on a truth hazard's outline (a hazard "
+            "pixel next to a safe one); with that one-pixel band not counted, the safe-pixel "
+            f"precision is {m['safe_precision_outline_void']:.3f}.\n"
+        )
+    ceil = m.get("truth_ceilings")
+    if ceil:
+        small = ceil[f"safe_precision_regions_under_{SMALL_REGION_PX}px_missed"]
+        text += (
+            "The truth's own ceilings for the pixel metric (no detector): the truth labels "
+            "with every hazard outline one pixel in have a safe-pixel precision of "
+            f"{ceil['safe_precision_outlines_1px_in']:.3f}; with every hazard region under "
+            f"{SMALL_REGION_PX} px missed, {small:.3f}.\n"
+        )
+    return text
 
 
 def _fmt(v):

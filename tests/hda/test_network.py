@@ -130,6 +130,37 @@ def test_false_safe_pixels_split_into_boundary_errors_and_missed_hazards():
     assert fs["within_2px_of_predicted_hazard"] == pytest.approx(36 / 52)
 
 
+def test_false_safe_outline_band_and_the_truths_own_ceilings():
+    from hda.train.evaluate import _Acc
+
+    truth = np.zeros((96, 128), np.uint8)
+    pred = truth.copy()
+    truth[20:30, 20:30] = L.ROCK
+    pred[21:29, 21:29] = L.ROCK  # 36 false-safe pixels: exactly the rock's outline ring
+    truth[60:64, 100:104] = L.CRATER  # missed whole: 12 outline + 4 inner false-safe pixels
+    truth[80, 10:12] = L.ROCK  # a 2 px rock, missed: both pixels on its outline
+    acc = _Acc()
+    acc.add(pred, truth, NADIR_META)
+    m = acc.result()
+    n_fs, n_pred_safe = 36 + 16 + 2, truth.size - 64
+    assert m["false_safe"]["on_truth_outline"] == pytest.approx((36 + 12 + 2) / n_fs)
+    n_truth_safe = truth.size - 100 - 16 - 2
+    assert m["safe_precision"] == pytest.approx(n_truth_safe / n_pred_safe)
+    assert m["safe_precision_outline_void"] == pytest.approx(
+        n_truth_safe / (n_pred_safe - 36 - 12 - 2)
+    )
+    ceil = m["truth_ceilings"]
+    # Outlines one pixel in (4-neighbour erosion): the rock keeps 8 x 8, the crater 2 x 2,
+    # the 2 px rock nothing.
+    assert ceil["safe_precision_outlines_1px_in"] == pytest.approx(
+        n_truth_safe / (truth.size - 64 - 4)
+    )
+    # Regions under 5 px missed: only the 2 px rock.
+    assert ceil["safe_precision_regions_under_5px_missed"] == pytest.approx(
+        n_truth_safe / (n_truth_safe + 2)
+    )
+
+
 def test_crater_recall_by_diameter():
     from hda.train.evaluate import _Acc
 
