@@ -187,6 +187,12 @@ class NetworkDetector:
         stride_y = padded_size[1] / lh
         stride_x = padded_size[0] / lw
         crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
+        # A generic resize: cell i is centred at pixel 2i + 0.5 (training samples its label
+        # at 2i + 1) and every pixel blends four cells. Registered sampling was measured
+        # (2026-12-15, issue 6 notes): the same safe-pixel curve and better hazard IoU, but
+        # one-cell hazard peaks cut the safe area, so the loop needs a lower bias to find
+        # sites (59/60 at -0.5), and there rock recall over 1 m and crater recall over 5 m
+        # fall below their targets (0.941, 0.857). The blend is kept.
         return cv2.resize(
             crop,
             (round(crop.shape[1] * stride_x), round(crop.shape[0] * stride_y)),
