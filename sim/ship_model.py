@@ -44,6 +44,8 @@ POLICY_KEYS = (
     "mean_iou",
     "safe_precision",
     "safe_recall",
+    "safe_precision_outline_void",
+    "truth_ceilings",
     "site_precision",
     "site_recall",
     "rock_recall",
