@@ -189,7 +189,7 @@ class NetworkDetector:
         crop = hwc[: int(np.ceil(ih / stride_y)), : int(np.ceil(iw / stride_x))]
         # A generic resize: cell i is centred at pixel 2i + 0.5 (training samples its label
         # at 2i + 1) and every pixel blends four cells. Registered sampling was measured
-        # (2026-12-15, issue 6 notes): the same safe-pixel curve and better hazard IoU, but
+        # (2026-12-15, MODEL_CARD.md notes): the same safe-pixel curve, better hazard IoU, but
         # one-cell hazard peaks cut the safe area, so the loop needs a lower bias to find
         # sites (59/60 at -0.5), and there rock recall over 1 m and crater recall over 5 m
         # fall below their targets (0.941, 0.857). The blend is kept.
