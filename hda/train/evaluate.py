@@ -301,27 +301,20 @@ def _false_safe(m: dict) -> str:
         return ""
     share = ", ".join(f"{k} {v:.3f}" for k, v in fs["by_truth_class"].items())
     near = fs[NEAR_KEY]
-    text = (
+    ceil = m["truth_ceilings"]
+    small = ceil[f"safe_precision_regions_under_{SMALL_REGION_PX}px_missed"]
+    return (
         f"False-safe pixels of the network, as shares of its predicted-safe pixels, by truth "
         f"class: {share}; {near:.2f} of them lie within {BOUNDARY_PX:g} px of a predicted "
         "hazard (outlines a little off), the rest in hazards missed whole.\n"
+        f"{fs['on_truth_outline']:.2f} of them are on a truth hazard's outline (a hazard "
+        "pixel next to a safe one); with that one-pixel band not counted, the safe-pixel "
+        f"precision is {m['safe_precision_outline_void']:.3f}.\n"
+        "The truth's own ceilings for the pixel metric (no detector): the truth labels "
+        "with every hazard outline one pixel in have a safe-pixel precision of "
+        f"{ceil['safe_precision_outlines_1px_in']:.3f}; with every hazard region under "
+        f"{SMALL_REGION_PX} px missed, {small:.3f}.\n"
     )
-    if "on_truth_outline" in fs:
-        text += (
-            f"{fs['on_truth_outline']:.2f} of them are on a truth hazard's outline (a hazard "
-            "pixel next to a safe one); with that one-pixel band not counted, the safe-pixel "
-            f"precision is {m['safe_precision_outline_void']:.3f}.\n"
-        )
-    ceil = m.get("truth_ceilings")
-    if ceil:
-        small = ceil[f"safe_precision_regions_under_{SMALL_REGION_PX}px_missed"]
-        text += (
-            "The truth's own ceilings for the pixel metric (no detector): the truth labels "
-            "with every hazard outline one pixel in have a safe-pixel precision of "
-            f"{ceil['safe_precision_outlines_1px_in']:.3f}; with every hazard region under "
-            f"{SMALL_REGION_PX} px missed, {small:.3f}.\n"
-        )
-    return text
 
 
 def _fmt(v):
