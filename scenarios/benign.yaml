@@ -1,6 +1,9 @@
+# yaml-language-server: $schema=./scenario.schema.json
 # benign.yaml: an easy landing zone, for checking the loop itself.
-# Gentle relief, few rocks (k = 0.01), a sparse crater field and nothing within 15 m
-# of the ILS; high sun (45 deg). The blind `ils` selector should land safely here.
+# Gentle relief (RMS slope 2 deg), few rocks (k = 0.01), a sparse crater field (0.2 x
+# the VIPER density) and no procedural rock or crater within 15 m of the ILS; high sun
+# (45 deg, from +y). The default approach, as in nominal.yaml. The blind `ils` selector
+# should land safely here.
 name: benign
 seed: 1
 terrain:

@@ -1,8 +1,10 @@
+# yaml-language-server: $schema=./scenario.schema.json
 # hazardous.yaml: a dangerous landing zone around the ILS.
 # Within 40 m of the ILS: rock abundance k = 0.15 (Golombek-Rapp: a blocky field, as
 # near a fresh crater) and three times the VIPER crater density; beyond it, nominal
-# terrain (k = 0.05). A 1.5 m boulder sits on the ILS, so a blind landing there fails.
-# Sun 30 deg. The oracle (truth) and the HDA must divert out of the zone.
+# terrain (k = 0.05). A boulder 1.5 m wide (0.75 m tall) sits on the ILS, so a blind
+# landing there fails. Sun 30 deg, from +y; the default approach, as in nominal.yaml.
+# The oracle (truth) and the HDA (truth labels) must divert to a safe site.
 name: hazardous
 seed: 1
 terrain:

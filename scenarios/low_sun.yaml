@@ -1,6 +1,10 @@
-# low_sun.yaml: the nominal terrain under a low sun (8 deg above the horizon).
-# Every rock and crater rim throws a long shadow (a 0.5 m rock: 3.6 m), so shadows
-# dominate the hazard mask: the case where the paper's shadow class matters most.
+# yaml-language-server: $schema=./scenario.schema.json
+# low_sun.yaml: the nominal terrain under a low sun (8 deg above the horizon, from +y).
+# Every rock and crater rim throws a long shadow (a rock 0.5 m tall, 1 m wide: to 3.6 m
+# from its centre), so shadow is the largest hazard class of the truth labels (seed 1:
+# 12 % of the fine terrain, against 0.2 % under nominal.yaml's 30 deg sun), the case
+# where the paper's shadow class matters most. Approach and selector as in nominal.yaml
+# (the HDA pipeline with truth labels).
 name: low_sun
 seed: 1
 terrain:

@@ -1,10 +1,15 @@
-# nominal.yaml: the reference approach of the source paper.
-# The lander starts 400 m up and 400 m downrange of the intended landing site (ILS),
-# gliding at 10 m/s along its line of sight, camera canted 45 deg onto the ILS.
+# yaml-language-server: $schema=./scenario.schema.json
+# nominal.yaml: the reference approach geometry of the source paper.
+# The lander starts 400 m up and 400 m before the intended landing site (ILS) along the
+# ground track (566 m slant range), camera canted 45 deg onto the ILS (1024 x 768 px,
+# the paper's intrinsics scaled), moving at the default (7, 4, -7) m/s: 9.9 m/s down
+# its line of sight plus 4 m/s cross-track (+y), so that structure from motion sees
+# parallax at the ILS (README, "Cross-track approach velocity").
 # Moderate hazards: rock abundance k = 0.05 (Golombek-Rapp), the VIPER crater
-# size-frequency distribution, sun 30 deg above the horizon, from
-# the side (+y) so that shadows fall across the image.
-# Selector: the HDA pipeline with truth labels (perfect perception); try
+# size-frequency distribution, sun 30 deg above the horizon, from the side (+y) so
+# that shadows fall across the image.
+# Selector: the HDA pipeline with truth labels (perfect perception) and the
+# distance-transform site finder, on 3 frames over the 5 s imaging window; try
 # `--set hda.selector=oracle` or `--set hda.detector=classical`.
 name: nominal
 seed: 1

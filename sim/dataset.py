@@ -66,36 +66,28 @@ def _viewpoints(seed: int, n: int) -> list[dict]:
 
 
 def _spec_for(base, seed: int, var: dict, vp: dict | None = None, size=(IMAGE_W, IMAGE_H)):
-    """The scenario spec of one world (and viewpoint), built through model_copy."""
-    t = base.terrain
-    terrain = t.model_copy(
-        update={
-            "rocks": t.rocks.model_copy(update={"abundance_k": var["rock_abundance_k"]}),
-            "craters": t.craters.model_copy(update={"density_scale": var["crater_density_scale"]}),
-        }
-    )
-    lighting = base.lighting.model_copy(
-        update={
-            "sun_elevation_deg": var["sun_elevation_deg"],
-            "sun_azimuth_deg": var["sun_azimuth_deg"],
-        }
-    )
-    camera = base.camera.model_copy(update={"width_px": int(size[0]), "height_px": int(size[1])})
+    """The scenario spec of one world (and viewpoint), validated (`sim.scenario.updated`)."""
+    from sim.scenario import updated
+
     update = {
         "seed": int(seed),
-        "terrain": terrain,
-        "lighting": lighting,
-        "camera": camera,
         "name": f"dataset-{seed}",
+        "terrain": {
+            "rocks": {"abundance_k": var["rock_abundance_k"]},
+            "craters": {"density_scale": var["crater_density_scale"]},
+        },
+        "lighting": {
+            "sun_elevation_deg": var["sun_elevation_deg"],
+            "sun_azimuth_deg": var["sun_azimuth_deg"],
+        },
+        "camera": {"width_px": int(size[0]), "height_px": int(size[1])},
     }
     if vp is not None:
         yaw = math.radians(vp["yaw_deg"])
         d = vp["downrange_m"]
         pos = (-d * math.cos(yaw), -d * math.sin(yaw), vp["altitude_m"])
-        update["approach"] = base.approach.model_copy(
-            update={"position_m": pos, "yaw_deg": vp["yaw_deg"]}
-        )
-    return base.model_copy(update=update)
+        update["approach"] = {"position_m": pos, "yaw_deg": vp["yaw_deg"]}
+    return updated(base, update, f"lander dataset (terrain seed {seed})")
 
 
 def _project_truth(terrain, frame, label: np.ndarray) -> tuple[list, list]:

@@ -4,7 +4,12 @@ A scenario is a YAML mapping whose sections mirror `ScenarioSpec`. Every model r
 unknown keys and is frozen after construction, so a typo fails loudly instead of being
 silently ignored. Angles are degrees only in keys ending in ``_deg``; everything else is
 SI. Load with `load_scenario`, which also applies ``--set dotted.key=value`` overrides
-and reports bad input as `sim.errors.InputError` (file, key path, line).
+and a ``--seed``, and reports bad input as `sim.errors.InputError` (file, key path,
+line); derive a spec from another with `updated`, which validates too.
+
+Every field has a title and a description (unit and convention) for the JSON Schema
+that editors read (`json_schema`, ``lander schema``, kept in
+``scenarios/scenario.schema.json``); the model docstrings describe the sections.
 """
 
 from __future__ import annotations
@@ -33,16 +38,53 @@ class CraterSpec(_Spec):
     """Crater size-frequency distribution N(>D) = a_per_km2 * D^-b per km^2 (D in m).
 
     The default is the VIPER environmental specification, valid for D <= 80 m.
+    Procedural craters are drawn over the whole coarse extent; an imported DEM gets
+    none (only its placed craters, which take the fresh shape ratios from here).
     """
 
-    a_per_km2: NonNegFloat = 29174.0
-    b: PosFloat = 1.92
-    density_scale: NonNegFloat = Field(1.0, description="multiplies the SFD")
-    d_min_m: PosFloat = 2.0
-    d_max_m: PosFloat = 80.0
-    fresh_fraction: Annotated[float, Field(ge=0, le=1)] = 0.3
-    depth_ratio_fresh: PosFloat = Field(0.196, description="depth / D of fresh craters (Pike)")
-    rim_ratio_fresh: NonNegFloat = Field(0.036, description="rim height / D of fresh craters")
+    a_per_km2: NonNegFloat = Field(
+        29174.0,
+        title="SFD coefficient a",
+        description="Coefficient a of the cumulative size-frequency distribution "
+        "N(>D) = density_scale * a * D^-b: craters per km^2 wider than D, with D in metres.",
+    )
+    b: PosFloat = Field(
+        1.92,
+        title="SFD exponent b",
+        description="Exponent b of N(>D) = density_scale * a * D^-b (dimensionless).",
+    )
+    density_scale: NonNegFloat = Field(
+        1.0,
+        title="Crater density scale",
+        description="Multiplies the size-frequency distribution (dimensionless; 1 = VIPER, "
+        "0 = no procedural craters).",
+    )
+    d_min_m: PosFloat = Field(
+        2.0, title="Smallest crater diameter", description="Smallest procedural crater, m."
+    )
+    d_max_m: PosFloat = Field(
+        80.0,
+        title="Largest crater diameter",
+        description="Largest procedural crater, m (above d_min_m; the VIPER SFD holds to 80 m).",
+    )
+    fresh_fraction: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.3,
+        title="Fresh crater fraction",
+        description="Fraction of procedural craters that are fresh (0 to 1); the others are "
+        "degraded, with 20-70 % of the fresh depth and 0-50 % of the fresh rim (uniform).",
+    )
+    depth_ratio_fresh: PosFloat = Field(
+        0.196,
+        title="Fresh depth / diameter",
+        description="Depth from rim crest to floor over rim-crest diameter of fresh craters "
+        "(Pike 1977; dimensionless); a placed degraded crater gets 0.45 of it.",
+    )
+    rim_ratio_fresh: NonNegFloat = Field(
+        0.036,
+        title="Fresh rim height / diameter",
+        description="Rim crest height above the surroundings over diameter of fresh craters "
+        "(dimensionless); a placed degraded crater gets 0.25 of it.",
+    )
 
     @model_validator(mode="after")
     def _check_range(self):
@@ -52,19 +94,45 @@ class CraterSpec(_Spec):
 
 
 class RockSpec(_Spec):
-    """Golombek-Rapp rocks: cumulative fractional area F(D) = k exp(-q D), q = 1.79 + 0.152/k."""
+    """Golombek-Rapp rocks: cumulative fractional area F(D) = k exp(-q D), q = 1.79 + 0.152/k.
 
-    abundance_k: Annotated[float, Field(ge=0, le=0.5)] = 0.05
-    d_min_m: PosFloat = 0.1
-    d_max_m: PosFloat = 3.0
+    Procedural rocks exist only inside the fine heightfield. Each rock is a
+    half-ellipsoid (semi-axes D/2, D/2 and its height) on the bare surface at its centre.
+    """
+
+    abundance_k: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.05,
+        title="Rock abundance k",
+        description="Golombek-Rapp abundance k: the fractional area covered by rocks of all "
+        "sizes, F(D) = k exp(-q D) with q = 1.79 + 0.152 / k and D in m (dimensionless, 0 to "
+        "0.5; 0 = no procedural rocks). Outside a hazard zone, which has its own.",
+    )
+    d_min_m: PosFloat = Field(
+        0.1, title="Smallest rock diameter", description="Smallest procedural rock, m."
+    )
+    d_max_m: PosFloat = Field(
+        3.0,
+        title="Largest rock diameter",
+        description="Largest procedural rock, m (above d_min_m).",
+    )
     height_ratio: Annotated[float, Field(gt=0, le=1)] = Field(
-        0.5, description="exposed height / diameter"
+        0.5,
+        title="Rock height / diameter",
+        description="Exposed height over diameter of procedural rocks and of placed rocks "
+        "without height_m (dimensionless, in (0, 1]).",
     )
     geom_min_diameter_m: PosFloat = Field(
-        0.5, description="rocks at least this wide are MuJoCo geoms; smaller ones are stamped"
+        0.5,
+        title="Smallest geom rock",
+        description="Rocks at least this wide (m) are MuJoCo collision geoms (at most 3000: "
+        "placed rocks first, then the largest); smaller ones are stamped into the fine "
+        "heightfield.",
     )
     ejecta_factor: NonNegFloat = Field(
-        3.0, description="rock density multiplier on fresh craters' ejecta (1-2 radii)"
+        3.0,
+        title="Ejecta rock factor",
+        description="Rock density multiplier on fresh craters' ejecta, the ring 1 to 2 crater "
+        "radii from the centre (dimensionless; 1 or less = no extra rocks).",
     )
 
     @model_validator(mode="after")
@@ -75,64 +143,178 @@ class RockSpec(_Spec):
 
 
 class PlacedRock(_Spec):
-    """A rock put at a given place, e.g. one at the ILS for a forced-hazard test."""
+    """A rock put at a given place, e.g. one at the ILS for a forced-hazard test.
 
-    x_m: float
-    y_m: float
-    diameter_m: PosFloat
-    height_m: PosFloat | None = None
+    Placed rocks are kept whatever ``clear_radius_m`` and ``source`` say.
+    """
+
+    x_m: float = Field(title="Rock x", description="x of the rock's centre in W, m.")
+    y_m: float = Field(title="Rock y", description="y of the rock's centre in W, m.")
+    diameter_m: PosFloat = Field(title="Rock diameter", description="Rock diameter, m.")
+    height_m: PosFloat | None = Field(
+        None,
+        title="Rock height",
+        description="Exposed height above the bare surface at its centre, m; null = "
+        "terrain.rocks.height_ratio x diameter_m.",
+    )
 
 
 class PlacedCrater(_Spec):
-    """A crater put at a given place (fresh shape unless ``fresh`` is false)."""
+    """A crater put at a given place (fresh shape unless ``fresh`` is false).
 
-    x_m: float
-    y_m: float
-    diameter_m: PosFloat
-    fresh: bool = True
+    Placed craters are kept whatever ``clear_radius_m`` and ``source`` say.
+    """
+
+    x_m: float = Field(title="Crater x", description="x of the crater's centre in W, m.")
+    y_m: float = Field(title="Crater y", description="y of the crater's centre in W, m.")
+    diameter_m: PosFloat = Field(
+        title="Crater diameter", description="Rim-crest diameter of the crater, m."
+    )
+    fresh: bool = Field(
+        True,
+        title="Fresh crater",
+        description="true: the fresh shape (terrain.craters depth_ratio_fresh and "
+        "rim_ratio_fresh); false: degraded, with 0.45 of the fresh depth and 0.25 of the "
+        "fresh rim.",
+    )
 
 
 class HazardZone(_Spec):
     """A disk with its own rock abundance and crater density (e.g. a rock field at the ILS)."""
 
-    centre_m: tuple[float, float] = (0.0, 0.0)
-    radius_m: PosFloat = 40.0
-    rock_abundance_k: Annotated[float, Field(ge=0, le=0.5)] = 0.15
-    crater_density_scale: NonNegFloat = 3.0
+    centre_m: tuple[float, float] = Field(
+        (0.0, 0.0), title="Zone centre", description="(x, y) of the zone's centre in W, m."
+    )
+    radius_m: PosFloat = Field(40.0, title="Zone radius", description="Radius of the zone, m.")
+    rock_abundance_k: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.15,
+        title="Zone rock abundance k",
+        description="Golombek-Rapp rock abundance k inside the zone, replacing "
+        "terrain.rocks.abundance_k there (dimensionless, 0 to 0.5).",
+    )
+    crater_density_scale: NonNegFloat = Field(
+        3.0,
+        title="Zone crater density scale",
+        description="Crater SFD multiplier inside the zone (dimensionless): when above "
+        "terrain.craters.density_scale, extra procedural craters centred in the zone raise "
+        "its density to this; when below, the zone has the background's craters.",
+    )
 
 
 class DemSpec(_Spec):
-    """An imported DEM: GeoTIFF (posting read from its tags unless given) or .npy."""
+    """An imported DEM: GeoTIFF (posting read from its tags unless given) or .npy.
 
-    path: str
-    posting_m: PosFloat | None = Field(None, description="metres per pixel; required for .npy")
-    ils_pixel: tuple[int, int] | None = Field(None, description="(row, col); default centre")
-    add_rocks: bool = True
+    The file is read as an image: row 0 is its north edge (+y in W), columns run along
+    +x. The heights (metres) are shifted so that the surface at the ILS pixel is z = 0.
+    """
+
+    path: str = Field(
+        title="DEM file",
+        description="GeoTIFF (.tif, .tiff) or .npy of elevations in metres; a relative path "
+        "is relative to the scenario file's folder.",
+    )
+    posting_m: PosFloat | None = Field(
+        None,
+        title="DEM posting",
+        description="Metres per pixel; required for .npy; null for a GeoTIFF reads its "
+        "ModelPixelScaleTag (a value overrides the tag).",
+    )
+    ils_pixel: tuple[int, int] | None = Field(
+        None,
+        title="ILS pixel",
+        description="(row, col) of the ILS in the file, row 0 at the top (north) edge; it "
+        "becomes W's origin; null = the centre pixel (rows // 2, cols // 2).",
+    )
+    add_rocks: bool = Field(
+        True,
+        title="Add procedural rocks",
+        description="Add procedural rocks (terrain.rocks, and a zone's abundance) on the "
+        "DEM's fine heightfield.",
+    )
 
 
 class TerrainSpec(_Spec):
     """The terrain: procedural (fBm relief, craters, rocks) or an imported DEM.
 
-    Two nested heightfields: a fine one of ``fine_extent_m`` at ``fine_posting_m`` centred
-    where the camera looks (the ILS), and a coarse one of ``extent_m`` around it.
+    Two nested square heightfields centred on the ILS: a fine one of ``fine_extent_m`` at
+    ``fine_posting_m`` (procedural rocks, cast shadows and truth labels live there) and a
+    coarse one of ``extent_m`` at ``coarse_posting_m`` around it.
     """
 
-    source: Literal["procedural", "dem"] = "procedural"
-    extent_m: PosFloat = 1200.0
-    coarse_posting_m: PosFloat = 4.0
-    fine_extent_m: PosFloat = 240.0
-    fine_posting_m: Annotated[float, Field(gt=0, le=1.0)] = 0.25
-    rms_slope_deg: Annotated[float, Field(ge=0, lt=45)] = 4.0
-    hurst: Annotated[float, Field(gt=0, lt=1)] = 0.8
-    craters: CraterSpec = CraterSpec()
-    rocks: RockSpec = RockSpec()
-    placed_rocks: tuple[PlacedRock, ...] = ()
-    placed_craters: tuple[PlacedCrater, ...] = ()
-    clear_radius_m: NonNegFloat = Field(
-        0.0, description="no procedural rocks/craters within this radius of the ILS"
+    source: Literal["procedural", "dem"] = Field(
+        "procedural",
+        title="Terrain source",
+        description="'procedural': fractal relief, procedural craters and rocks; 'dem': "
+        "heights from the file in dem (no fractal relief or procedural craters; procedural "
+        "rocks when dem.add_rocks).",
     )
-    zone: HazardZone | None = Field(None, description="a hazard zone with its own densities")
-    dem: DemSpec | None = None
+    extent_m: PosFloat = Field(
+        1200.0,
+        title="Coarse extent",
+        description="Side of the coarse square heightfield centred on the ILS, m (a whole "
+        "number of coarse postings, an odd number of nodes).",
+    )
+    coarse_posting_m: PosFloat = Field(
+        4.0, title="Coarse posting", description="Node spacing of the coarse heightfield, m."
+    )
+    fine_extent_m: PosFloat = Field(
+        240.0,
+        title="Fine extent",
+        description="Side of the fine square heightfield centred on the ILS, m (at most "
+        "extent_m); procedural rocks, cast shadows and the truth labels' hazards exist "
+        "only inside it.",
+    )
+    fine_posting_m: Annotated[float, Field(gt=0, le=1.0)] = Field(
+        0.25,
+        title="Fine posting",
+        description="Node spacing of the fine heightfield, m (at most 1).",
+    )
+    rms_slope_deg: Annotated[float, Field(ge=0, lt=45)] = Field(
+        4.0,
+        title="RMS slope",
+        description="RMS slope of the fractal relief at a 1 m baseline (RMS height "
+        "difference at 1 m lag, over the lag, along x or y), deg; procedural terrain only.",
+    )
+    hurst: Annotated[float, Field(gt=0, lt=1)] = Field(
+        0.8,
+        title="Hurst exponent",
+        description="Hurst exponent H of the fractal (fBm) relief, in (0, 1): power spectrum "
+        "~ k^-(2 + 2H); the amplitude comes from rms_slope_deg. Procedural terrain only.",
+    )
+    craters: CraterSpec = Field(
+        CraterSpec(),
+        title="Craters",
+        description="Procedural crater population and the fresh crater shape.",
+    )
+    rocks: RockSpec = Field(
+        RockSpec(),
+        title="Rocks",
+        description="Procedural rocks inside the fine heightfield; height_ratio and "
+        "geom_min_diameter_m apply to placed rocks too.",
+    )
+    placed_rocks: tuple[PlacedRock, ...] = Field(
+        (), title="Placed rocks", description="Rocks at given places, added to the others."
+    )
+    placed_craters: tuple[PlacedCrater, ...] = Field(
+        (), title="Placed craters", description="Craters at given places, added to the others."
+    )
+    clear_radius_m: NonNegFloat = Field(
+        0.0,
+        title="Clear radius",
+        description="Procedural rocks whose disc, and procedural craters whose disc of 1.5 "
+        "crater radii, would reach within this distance of the ILS are left out, m; 0 = "
+        "none.",
+    )
+    zone: HazardZone | None = Field(
+        None,
+        title="Hazard zone",
+        description="A disc with its own rock abundance and crater density; null = none.",
+    )
+    dem: DemSpec | None = Field(
+        None,
+        title="Imported DEM",
+        description="The DEM file; required when source is 'dem', unused otherwise.",
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -145,29 +327,103 @@ class TerrainSpec(_Spec):
 
 # --------------------------------------------------------------------------- lighting
 class LightingSpec(_Spec):
-    """The sun. Azimuth is measured in W from +x towards +y; direction is *towards* the sun."""
+    """The sun, fixed for the run. Azimuth is measured in W from +x towards +y
+    (counter-clockwise seen from above); the direction is *towards* the sun.
 
-    sun_elevation_deg: Annotated[float, Field(gt=0, le=90)] = 30.0
-    sun_azimuth_deg: Annotated[float, Field(ge=-360, le=360)] = 180.0
-    shadows: bool = True
+    Cast shadows are computed on the fine heightfield only; the coarse one is lit but
+    casts and receives none.
+    """
+
+    sun_elevation_deg: Annotated[float, Field(gt=0, le=90)] = Field(
+        30.0,
+        title="Sun elevation",
+        description="Sun elevation above W's horizontal x-y plane, deg, in (0, 90].",
+    )
+    sun_azimuth_deg: Annotated[float, Field(ge=-360, le=360)] = Field(
+        180.0,
+        title="Sun azimuth",
+        description="Azimuth of the direction towards the sun in W, deg: 0 along +x "
+        "(downrange, ahead of the lander: the camera looks towards the sun), increasing towards "
+        "+y (counter-clockwise seen from above): 90 = sun on the +y side (left of the track, "
+        "shadows fall towards -y), 180 = behind the lander (-x), 270 or -90 = the -y side.",
+    )
+    shadows: bool = Field(
+        True,
+        title="Cast shadows",
+        description="Cast shadows of the true surface on the fine heightfield: baked into the "
+        "terrain texture and the SHADOW class of the truth labels. false: neither (the "
+        "surface is still shaded by the sun's direction).",
+    )
 
 
 # --------------------------------------------------------------------------- lander
 class LanderSpec(_Spec):
-    """The vehicle (DESIGN.md section 4a defaults)."""
+    """The vehicle (DESIGN.md section 4a defaults). B: origin at the centre of mass, z_B
+    along the main-engine thrust (up when upright)."""
 
-    dry_mass_kg: PosFloat = 700.0
-    propellant_kg: NonNegFloat = 300.0
-    thrust_max_N: PosFloat = 4500.0
-    throttle_min: Annotated[float, Field(ge=0, le=1)] = 0.3
-    throttle_max: Annotated[float, Field(gt=0, le=1)] = 1.0
-    isp_s: PosFloat = 320.0
-    torque_max_Nm: PosFloat = 500.0
-    leg_radius_m: PosFloat = Field(2.0, description="horizontal distance COM axis to footpad")
-    com_height_m: PosFloat = Field(1.3, description="COM height above the footpads")
-    footpad_radius_m: PosFloat = 0.15
-    body_radius_m: PosFloat = 0.8
-    body_height_m: PosFloat = 1.4
+    dry_mass_kg: PosFloat = Field(
+        700.0, title="Dry mass", description="Mass with empty tanks, kg."
+    )
+    propellant_kg: NonNegFloat = Field(
+        300.0,
+        title="Propellant",
+        description="Propellant on board at t = 0, kg; the engine stops when it is spent.",
+    )
+    thrust_max_N: PosFloat = Field(
+        4500.0,
+        title="Rated thrust",
+        description="Rated main-engine thrust along +z_B, N: the engine is off or between "
+        "throttle_min and throttle_max times this.",
+    )
+    throttle_min: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.3,
+        title="Minimum throttle",
+        description="Lowest running thrust as a fraction of thrust_max_N (0 to 1); a command "
+        "below half of it shuts the engine off.",
+    )
+    throttle_max: Annotated[float, Field(gt=0, le=1)] = Field(
+        1.0,
+        title="Maximum throttle",
+        description="Highest thrust as a fraction of thrust_max_N, in (0, 1], at least "
+        "throttle_min.",
+    )
+    isp_s: PosFloat = Field(
+        320.0,
+        title="Specific impulse",
+        description="Specific impulse, s: propellant flow = thrust / (isp_s x 9.80665 m/s^2).",
+    )
+    torque_max_Nm: PosFloat = Field(
+        500.0,
+        title="Attitude torque limit",
+        description="Attitude-control torque limit about each body axis (x_B, y_B, z_B), N m.",
+    )
+    leg_radius_m: PosFloat = Field(
+        2.0,
+        title="Leg radius",
+        description="Horizontal distance from the z_B axis to each footpad centre, m; four "
+        "legs at 45, 135, 225 and 315 deg from +x_B. The judged footprint has a radius of "
+        "this plus two footpad radii.",
+    )
+    com_height_m: PosFloat = Field(
+        1.3,
+        title="Centre of mass height",
+        description="Height of the centre of mass above the bottom of the footpads when "
+        "upright, m.",
+    )
+    footpad_radius_m: PosFloat = Field(
+        0.15, title="Footpad radius", description="Radius of each spherical footpad, m."
+    )
+    body_radius_m: PosFloat = Field(
+        0.8,
+        title="Hull radius",
+        description="Radius of the cylindrical hull, m; the inertia is that of a solid "
+        "cylinder of this radius and body_height_m holding the whole mass (legs massless).",
+    )
+    body_height_m: PosFloat = Field(
+        1.4,
+        title="Hull height",
+        description="Height of the cylindrical hull, centred on the centre of mass, m.",
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -185,17 +441,49 @@ class CameraSpec(_Spec):
 
     Intrinsics default to the paper's (2592 x 1944, f = 7363.6 px) scaled to the
     resolution; give ``fx_px`` etc. to override. Principal point in OpenCV pixel
-    coordinates (integer pixel centres).
+    coordinates (integer pixel centres). C is OpenCV's camera frame: x right, y down,
+    z along the optical axis; image right is -y_B.
     """
 
-    width_px: Annotated[int, Field(gt=0, le=8192)] = _PAPER_W
-    height_px: Annotated[int, Field(gt=0, le=8192)] = _PAPER_H
-    fx_px: PosFloat | None = None
-    fy_px: PosFloat | None = None
-    cx_px: float | None = None
-    cy_px: float | None = None
-    cant_deg: Annotated[float, Field(ge=0, le=90)] = 45.0
-    mount_B_m: Vec3 = Field((0.9, 0.0, 0.3), description="camera position in B")
+    width_px: Annotated[int, Field(gt=0, le=8192)] = Field(
+        _PAPER_W, title="Image width", description="Image width, px (1 to 8192)."
+    )
+    height_px: Annotated[int, Field(gt=0, le=8192)] = Field(
+        _PAPER_H, title="Image height", description="Image height, px (1 to 8192)."
+    )
+    fx_px: PosFloat | None = Field(
+        None,
+        title="Focal length x",
+        description="Focal length along x_C, px; null = 7363.6 x width_px / 2592.",
+    )
+    fy_px: PosFloat | None = Field(
+        None,
+        title="Focal length y",
+        description="Focal length along y_C, px; null = 7363.6 x height_px / 1944.",
+    )
+    cx_px: float | None = Field(
+        None,
+        title="Principal point x",
+        description="Principal point column in OpenCV pixel coordinates (pixel centres at "
+        "integers, x right), px; null = (width_px - 1) / 2.",
+    )
+    cy_px: float | None = Field(
+        None,
+        title="Principal point y",
+        description="Principal point row in OpenCV pixel coordinates (pixel centres at "
+        "integers, y down), px; null = (height_px - 1) / 2.",
+    )
+    cant_deg: Annotated[float, Field(ge=0, le=90)] = Field(
+        45.0,
+        title="Camera cant",
+        description="Angle of the optical axis z_C from the nadir (-z_B) towards +x_B, deg "
+        "(0 to 90); 45 looks at the ILS from the default approach.",
+    )
+    mount_B_m: Vec3 = Field(
+        (0.9, 0.0, 0.3),
+        title="Camera position",
+        description="Position of the camera centre in B (origin at the centre of mass), m.",
+    )
 
     def K(self):  # noqa: N802 - K is the standard name of the intrinsic matrix
         """OpenCV intrinsic matrix for this resolution (3 x 3 nested lists)."""
@@ -209,7 +497,7 @@ class CameraSpec(_Spec):
 
 # --------------------------------------------------------------------------- approach
 class ApproachSpec(_Spec):
-    """Initial state in W (DESIGN.md section 4a).
+    """Initial state in W (DESIGN.md section 4a): upright, at t = 0.
 
     The default velocity adds 4 m/s cross-track to DESIGN's (7, 0, -7) m/s along the
     line of sight. Flying straight down the line of sight puts the ILS at the focus of
@@ -218,10 +506,29 @@ class ApproachSpec(_Spec):
     0.21 m (`tests/loop/test_hda_loop.py`, which prints both).
     """
 
-    position_m: Vec3 = (-400.0, 0.0, 400.0)
-    velocity_mps: Vec3 = (7.0, 4.0, -7.0)
-    yaw_deg: float = 0.0
-    angular_velocity_radps: Vec3 = (0.0, 0.0, 0.0)
+    position_m: Vec3 = Field(
+        (-400.0, 0.0, 400.0),
+        title="Initial position",
+        description="Centre of mass position in W at t = 0, m (z > 0); the default is 400 m "
+        "up and 400 m before the ILS along the track (566 m slant range).",
+    )
+    velocity_mps: Vec3 = Field(
+        (7.0, 4.0, -7.0),
+        title="Initial velocity",
+        description="Centre of mass velocity in W at t = 0, m/s; the default is (7, 0, -7) "
+        "along the line of sight to the ILS plus 4 m/s cross-track (+y), for parallax.",
+    )
+    yaw_deg: float = Field(
+        0.0,
+        title="Initial yaw",
+        description="Heading: rotation of B about z_W from +x towards +y, deg (0: +x_B and "
+        "the camera face downrange); q_WB = (cos(yaw/2), 0, 0, sin(yaw/2)) as (w, x, y, z).",
+    )
+    angular_velocity_radps: Vec3 = Field(
+        (0.0, 0.0, 0.0),
+        title="Initial angular velocity",
+        description="Angular velocity in B at t = 0, rad/s.",
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -232,83 +539,270 @@ class ApproachSpec(_Spec):
 
 # --------------------------------------------------------------------------- navigation
 class NavigationSpec(_Spec):
-    """Navigation errors: navigation = truth + bias + white noise (1-sigma)."""
+    """Navigation errors: navigation = truth + bias + white noise (1-sigma).
 
-    position_bias_m: Vec3 = (0.0, 0.0, 0.0)
-    velocity_bias_mps: Vec3 = (0.0, 0.0, 0.0)
-    position_noise_m: NonNegFloat = 0.0
-    velocity_noise_mps: NonNegFloat = 0.0
-    attitude_noise_deg: NonNegFloat = 0.0
+    Guidance and the HDA's camera poses see only the navigation state; the noise is drawn
+    at every control step (``guidance.control_hz``).
+    """
+
+    position_bias_m: Vec3 = Field(
+        (0.0, 0.0, 0.0),
+        title="Position bias",
+        description="Constant error of the navigation position, in W, m.",
+    )
+    velocity_bias_mps: Vec3 = Field(
+        (0.0, 0.0, 0.0),
+        title="Velocity bias",
+        description="Constant error of the navigation velocity, in W, m/s.",
+    )
+    position_noise_m: NonNegFloat = Field(
+        0.0,
+        title="Position noise",
+        description="1-sigma white noise on each W axis of the navigation position, m.",
+    )
+    velocity_noise_mps: NonNegFloat = Field(
+        0.0,
+        title="Velocity noise",
+        description="1-sigma white noise on each W axis of the navigation velocity, m/s.",
+    )
+    attitude_noise_deg: NonNegFloat = Field(
+        0.0,
+        title="Attitude noise",
+        description="1-sigma white noise of a small rotation about each body axis composed "
+        "with the true attitude (q_WB x dq, in B), deg.",
+    )
 
 
 # --------------------------------------------------------------------------- hda
 class HdaSpec(_Spec):
-    """Site selection: which selector, and the HDA pipeline's settings."""
+    """Site selection: which selector, and the HDA pipeline's settings.
 
-    selector: Literal["ils", "oracle", "hda"] = "ils"
-    detector: Literal["labels", "classical", "network"] = "labels"
-    site_finder: Literal["quadtree", "distance"] = "distance"
-    imaging_window_s: PosFloat = 5.0
-    n_frames: Annotated[int, Field(ge=1, le=50)] = 3
+    Frames are taken in the imaging window from t = 0; when it closes the selector runs,
+    and its site is handed to guidance after the selection latency.
+    """
+
+    selector: Literal["ils", "oracle", "hda"] = Field(
+        "ils",
+        title="Site selector",
+        description="'ils': land blind at the ILS; 'oracle': the truly safe site nearest the "
+        "ILS that guidance can reach (from the truth: the upper bound); 'hda': the HDA "
+        "pipeline on the imaging window's frames.",
+    )
+    detector: Literal["labels", "classical", "network"] = Field(
+        "labels",
+        title="Hazard detector",
+        description="Detector of the 'hda' selector: 'labels' (the truth label image: "
+        "perfect perception), 'classical' (image processing) or 'network' (the ONNX hazard "
+        "network).",
+    )
+    site_finder: Literal["quadtree", "distance"] = Field(
+        "distance",
+        title="Site finder",
+        description="How the 'hda' selector finds hazard-free regions in the mask: "
+        "'distance' (distance transform) or 'quadtree' (the paper's).",
+    )
+    imaging_window_s: PosFloat = Field(
+        5.0,
+        title="Imaging window",
+        description="Length of the imaging window from t = 0, s: the lander holds its "
+        "approach while n_frames frames are taken evenly over it; the selector runs when it "
+        "closes.",
+    )
+    n_frames: Annotated[int, Field(ge=1, le=50)] = Field(
+        3,
+        title="Frames",
+        description="Frames in the imaging window (1 to 50), the first at t = 0 and the last "
+        "at imaging_window_s; the 'hda' selector needs at least 2.",
+    )
     latency_s: NonNegFloat | None = Field(
-        None, description="fixed selection latency; null = the pipeline's measured wall time"
+        None,
+        title="Selection latency",
+        description="Simulated selection latency, s: the site is applied this long after the "
+        "window closes, the lander flying on towards the ILS meanwhile; null = the "
+        "selector's measured wall time (machine-dependent).",
     )
-    budget_s: PosFloat = Field(10.0, description="the paper's HDA compute budget")
-    vfde_m: PosFloat = 10.0
-    safety_margin_m: NonNegFloat = 0.5
-    max_slope_deg: Annotated[float, Field(gt=0, lt=90)] = 10.0
-    max_hazard_height_m: PosFloat = 0.3
-    max_sites: Annotated[int, Field(ge=1)] = 10
+    budget_s: PosFloat = Field(
+        10.0,
+        title="HDA budget",
+        description="HDA time budget, s (the paper's 10 s): a selection whose latency is "
+        "longer is discarded and the lander keeps the ILS.",
+    )
+    vfde_m: PosFloat = Field(
+        10.0,
+        title="VFDE diameter",
+        description="Vehicle footprint plus GNC dispersion: the smallest safe diameter, m. "
+        "The 'hda' sites must hold it; the oracle and the judge's truly-safe check use a "
+        "disc of this diameter.",
+    )
+    safety_margin_m: NonNegFloat = Field(
+        0.5,
+        title="Safety margin",
+        description="Clearance around detected hazards, m: the 'hda' hazard mask is dilated "
+        "by it (converted to pixels at the image centre).",
+    )
+    max_slope_deg: Annotated[float, Field(gt=0, lt=90)] = Field(
+        10.0,
+        title="Slope tolerance",
+        description="Largest slope of a site's fitted plane for the 'hda' selector, deg; the "
+        "oracle uses the smaller of this and success.max_slope_deg.",
+    )
+    max_hazard_height_m: PosFloat = Field(
+        0.3,
+        title="Roughness tolerance",
+        description="Roughness tolerance of the 'hda' selector, m: the RMS residual of a "
+        "site's 3D points about its plane (the paper's hazard height); the oracle's relief "
+        "limit is the smaller of this and success.max_hazard_height_m.",
+    )
+    max_sites: Annotated[int, Field(ge=1)] = Field(
+        10,
+        title="Most sites",
+        description="Most ranked sites the 'hda' selector returns; rank 1 is flown.",
+    )
     sfm_features: Annotated[int, Field(ge=100, le=50000)] = Field(
-        12000, description="ORB features of the reference frame (more: better slopes, slower)"
+        12000,
+        title="SfM features",
+        description="Most ORB keypoints the 'hda' structure from motion takes in the "
+        "reference frame (the last delivered), inside the candidate sites, spread over an "
+        "8 x 6 grid of the image (more: better slopes, slower).",
     )
-    model_path: str | None = Field(None, description="ONNX model; null = the shipped one")
+    model_path: str | None = Field(
+        None,
+        title="Network model",
+        description="ONNX model of detector 'network', relative to the working directory; "
+        "null = the shipped hda/models/hazard_mnv2.onnx.",
+    )
     network_safe_bias: float | None = Field(
         None,
         ge=-10.0,
         le=10.0,
-        description="network operating point (safe-logit bias); null = the model's calibrated one",
+        title="Network safe bias",
+        description="Network operating point, in logits: subtracted from the safe logit "
+        "before the argmax (larger: fewer, surer safe pixels); null = the model's "
+        "calibrated one.",
     )
     network_full_resolution: bool = Field(
         False,
-        description="run the network on the full frame, not resized to its 1024 px long side",
+        title="Network at full resolution",
+        description="Run the network on the full frame instead of resized to the long side "
+        "it was trained at (1024 px for the shipped model); slower.",
     )
 
 
 # --------------------------------------------------------------------------- guidance
 class GuidanceSpec(_Spec):
-    """Divert guidance and control settings."""
+    """Divert guidance and control settings (the controller flies the full vehicle; the
+    planner plans with the margins below)."""
 
-    n_nodes: Annotated[int, Field(ge=5, le=200)] = 30
-    replan_hz: PosFloat = 2.0
-    control_hz: PosFloat = 50.0
-    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = 30.0
-    glide_slope_deg: Annotated[float, Field(ge=0, lt=90)] = 10.0
-    max_speed_mps: PosFloat = 30.0
-    h_term_m: PosFloat = Field(12.0, description="terminal gate height above the site")
-    v_td_mps: PosFloat = Field(0.9, description="terminal vertical descent speed")
+    n_nodes: Annotated[int, Field(ge=5, le=200)] = Field(
+        30,
+        title="Plan intervals",
+        description="Intervals of the divert plan, each a constant thrust (5 to 200).",
+    )
+    replan_hz: PosFloat = Field(
+        2.0, title="Re-plan rate", description="Re-planning rate in the powered descent, Hz."
+    )
+    control_hz: PosFloat = Field(
+        50.0,
+        title="Control rate",
+        description="Rate of navigation, guidance and control, Hz: each command is held for "
+        "round(1 / (control_hz x sim.physics_dt_s)) physics steps.",
+    )
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = Field(
+        30.0,
+        title="Thrust cone",
+        description="Half-angle of the thrust pointing cone about +z_W, deg.",
+    )
+    glide_slope_deg: Annotated[float, Field(ge=0, lt=90)] = Field(
+        10.0,
+        title="Glide slope",
+        description="The plan keeps the lander at least this elevation above the horizon "
+        "seen from the landing point, deg.",
+    )
+    max_speed_mps: PosFloat = Field(
+        30.0, title="Speed limit", description="Speed limit of the plan, m/s."
+    )
+    h_term_m: PosFloat = Field(
+        12.0,
+        title="Terminal gate height",
+        description="Height of the terminal gate above the centre of mass's touchdown point "
+        "(site + com_height_m), m; below it the lander descends vertically at v_td_mps.",
+    )
+    v_td_mps: PosFloat = Field(
+        0.9,
+        title="Terminal descent speed",
+        description="Vertical descent speed from the terminal gate to touchdown (positive "
+        "down), m/s.",
+    )
     plan_thrust_margin: Annotated[float, Field(ge=0, lt=0.5)] = Field(
-        0.15, description="fraction of max thrust the plan leaves to the feedback"
+        0.15,
+        title="Plan thrust margin",
+        description="Fraction of the maximum thrust the plan leaves to the feedback (0 to "
+        "0.5): the planner plans with (1 - this) x the maximum.",
     )
     freeze_replan_s: NonNegFloat = Field(
-        12.0, description="no re-plans in the plan's last seconds; the feedback finishes it"
+        12.0,
+        title="Re-plan freeze",
+        description="No re-plans when less than this is left of the plan, s; the feedback "
+        "finishes it.",
     )
     plan_tilt_margin_deg: Annotated[float, Field(ge=0, lt=30)] = Field(
-        5.0, description="how much narrower the plan's pointing cone is than the vehicle's"
+        5.0,
+        title="Plan tilt margin",
+        description="How much narrower the plan's pointing cone is than max_tilt_deg, deg.",
     )
 
 
 # --------------------------------------------------------------------------- success
 class SuccessSpec(_Spec):
-    """Landing success criteria (DESIGN.md section 5)."""
+    """Landing success criteria (DESIGN.md section 5), judged by physics and the truth.
 
-    max_tilt_deg: Annotated[float, Field(gt=0, le=90)] = 15.0
-    max_vertical_speed_mps: PosFloat = 2.0
-    max_horizontal_speed_mps: PosFloat = 1.0
-    max_slope_deg: Annotated[float, Field(gt=0, lt=90)] = 10.0
-    max_hazard_height_m: PosFloat = 0.3
-    max_miss_m: PosFloat = 5.0
-    settle_s: NonNegFloat = 3.0
+    The footprint is a disc of radius leg_radius_m + 2 footpad_radius_m under the
+    centre of mass after settling, its slope and relief taken about a total-least-squares
+    plane.
+    """
+
+    max_tilt_deg: Annotated[float, Field(gt=0, le=90)] = Field(
+        15.0,
+        title="Tilt limit",
+        description="Largest angle of z_B from +z_W after settling, deg ('tipped_over').",
+    )
+    max_vertical_speed_mps: PosFloat = Field(
+        2.0,
+        title="Vertical speed limit",
+        description="Largest downward speed of the centre of mass at first contact, m/s "
+        "('hard_landing').",
+    )
+    max_horizontal_speed_mps: PosFloat = Field(
+        1.0,
+        title="Horizontal speed limit",
+        description="Largest horizontal speed of the centre of mass at first contact, m/s "
+        "('lateral_speed').",
+    )
+    max_slope_deg: Annotated[float, Field(gt=0, lt=90)] = Field(
+        10.0,
+        title="Slope limit",
+        description="Largest true slope under the footprint, deg ('slope_exceeded'); also "
+        "the truly-safe limit of the selected site and the SLOPE class of the truth labels.",
+    )
+    max_hazard_height_m: PosFloat = Field(
+        0.3,
+        title="Hazard height limit",
+        description="Largest true relief (above or below the plane) or rock height under the "
+        "footprint, m; a rock the lander touched counts, and so does any part but a footpad "
+        "touching the ground ('hazard_under_footprint'). Also the selected site's "
+        "truly-safe limit.",
+    )
+    max_miss_m: PosFloat = Field(
+        5.0,
+        title="Miss limit",
+        description="Largest horizontal distance from the selected site (the ILS when there is "
+        "none) to the centre of mass at first contact, m ('missed_site').",
+    )
+    settle_s: NonNegFloat = Field(
+        3.0,
+        title="Settling time",
+        description="Simulated time after first contact before the landing is judged, s.",
+    )
 
 
 # --------------------------------------------------------------------------- dispersions
@@ -316,68 +810,226 @@ Range = tuple[float, float]
 
 
 class DispersionSpec(_Spec):
-    """Monte Carlo dispersions (all off by default). Sigmas are 1-sigma, ranges uniform."""
+    """Monte Carlo dispersions (all off by default). Sigmas are 1-sigma, ranges uniform.
 
-    position_sigma_m: Vec3 = (0.0, 0.0, 0.0)
-    velocity_sigma_mps: Vec3 = (0.0, 0.0, 0.0)
-    nav_position_bias_sigma_m: NonNegFloat = 0.0
-    nav_position_noise_m: NonNegFloat | None = None
-    sun_elevation_deg: Range | None = None
-    sun_azimuth_deg: Range | None = None
-    terrain_seed: Literal["per_run", "fixed"] = "fixed"
-    rock_abundance_k: Range | None = None
-    crater_density_scale: Range | None = None
-    thrust_error_sigma: NonNegFloat = 0.0
-    isp_error_sigma: NonNegFloat = 0.0
-    mass_error_sigma_kg: NonNegFloat = 0.0
-    hda_latency_s: Range | None = None
+    Only ``lander mc`` draws them, per run; ``lander run`` flies the nominal. Vehicle
+    errors belong to the truth: guidance keeps flying the nominal vehicle.
+    """
+
+    position_sigma_m: Vec3 = Field(
+        (0.0, 0.0, 0.0),
+        title="Initial position sigma",
+        description="1-sigma Gaussian offset per W axis of approach.position_m, m.",
+    )
+    velocity_sigma_mps: Vec3 = Field(
+        (0.0, 0.0, 0.0),
+        title="Initial velocity sigma",
+        description="1-sigma Gaussian offset per W axis of approach.velocity_mps, m/s.",
+    )
+    nav_position_bias_sigma_m: NonNegFloat = Field(
+        0.0,
+        title="Navigation bias sigma",
+        description="1-sigma Gaussian offset on each W axis of navigation.position_bias_m, m.",
+    )
+    nav_position_noise_m: NonNegFloat | None = Field(
+        None,
+        title="Navigation noise level",
+        description="navigation.position_noise_m of every run (a level, not a draw), m; "
+        "null = the scenario's.",
+    )
+    sun_elevation_deg: Range | None = Field(
+        None,
+        title="Sun elevation range",
+        description="[low, high] of lighting.sun_elevation_deg, deg; null = not dispersed.",
+    )
+    sun_azimuth_deg: Range | None = Field(
+        None,
+        title="Sun azimuth range",
+        description="[low, high] of lighting.sun_azimuth_deg (from +x towards +y, towards the "
+        "sun), deg; null = not dispersed.",
+    )
+    terrain_seed: Literal["per_run", "fixed"] = Field(
+        "fixed",
+        title="Terrain per run",
+        description="'per_run': each run draws its own terrain seed; 'fixed': every run flies "
+        "the terrain of the campaign seed.",
+    )
+    rock_abundance_k: Range | None = Field(
+        None,
+        title="Rock abundance range",
+        description="[low, high] of terrain.rocks.abundance_k (dimensionless); null = not "
+        "dispersed.",
+    )
+    crater_density_scale: Range | None = Field(
+        None,
+        title="Crater density range",
+        description="[low, high] of terrain.craters.density_scale (dimensionless); null = "
+        "not dispersed.",
+    )
+    thrust_error_sigma: NonNegFloat = Field(
+        0.0,
+        title="Thrust error sigma",
+        description="1-sigma relative thrust error (dimensionless): the engine delivers "
+        "(1 + error) x the commanded thrust.",
+    )
+    isp_error_sigma: NonNegFloat = Field(
+        0.0,
+        title="Isp error sigma",
+        description="1-sigma relative Isp error (dimensionless): true Isp = lander.isp_s x "
+        "(1 + error).",
+    )
+    mass_error_sigma_kg: NonNegFloat = Field(
+        0.0,
+        title="Dry mass error sigma",
+        description="1-sigma error of the true dry mass, kg.",
+    )
+    hda_latency_s: Range | None = Field(
+        None,
+        title="Selection latency range",
+        description="[low, high] of hda.latency_s, s; null = not dispersed.",
+    )
 
 
 # --------------------------------------------------------------------------- faults
 class NavBiasStep(_Spec):
     """A navigation position bias that appears at ``t_s``."""
 
-    t_s: NonNegFloat
-    delta_m: Vec3
+    t_s: NonNegFloat = Field(
+        title="Step time", description="Simulation time at which the bias appears, s."
+    )
+    delta_m: Vec3 = Field(
+        title="Bias step",
+        description="Position bias added from t_s on (to navigation.position_bias_m), in W, m.",
+    )
 
 
 class FaultSpec(_Spec):
     """Injected faults (none by default)."""
 
-    drop_frames: tuple[Annotated[int, Field(ge=0)], ...] = ()
-    nav_bias_step: NavBiasStep | None = None
-    thrust_scale: Annotated[float, Field(gt=0, le=2)] = 1.0
-    hda_extra_latency_s: NonNegFloat = 0.0
+    drop_frames: tuple[Annotated[int, Field(ge=0)], ...] = Field(
+        (),
+        title="Dropped frames",
+        description="Indices of imaging-window frames (0 = the first) that never reach the "
+        "selector.",
+    )
+    nav_bias_step: NavBiasStep | None = Field(
+        None,
+        title="Navigation bias step",
+        description="A navigation position bias that appears during the run; null = none.",
+    )
+    thrust_scale: Annotated[float, Field(gt=0, le=2)] = Field(
+        1.0,
+        title="Thrust scale",
+        description="True over commanded thrust for the whole run (dimensionless, in (0, 2]); "
+        "guidance does not know it.",
+    )
+    hda_extra_latency_s: NonNegFloat = Field(
+        0.0,
+        title="Extra selection latency",
+        description="Added to the selection latency (fixed or measured), s.",
+    )
 
 
 # --------------------------------------------------------------------------- sim
 class SimSpec(_Spec):
     """Simulation settings."""
 
-    physics_dt_s: Annotated[float, Field(gt=0, le=0.02)] = 0.002
-    max_time_s: PosFloat = 150.0
-    record: bool = True
-    record_hz: PosFloat = 10.0
+    physics_dt_s: Annotated[float, Field(gt=0, le=0.02)] = Field(
+        0.002, title="Physics time step", description="MuJoCo time step, s (at most 0.02)."
+    )
+    max_time_s: PosFloat = Field(
+        150.0,
+        title="Time limit",
+        description="Simulated time at which an unfinished run stops ('timeout'), s.",
+    )
+    record: bool = Field(
+        True,
+        title="Write a recording",
+        description="Write the rerun recording run.rrd into the run's output folder.",
+    )
+    record_hz: PosFloat = Field(
+        10.0,
+        title="Recording rate",
+        description="Rate of the recording's state logging, in simulated time, Hz.",
+    )
 
 
 class ScenarioSpec(_Spec):
-    """A whole scenario. Build with `load_scenario` (or `ScenarioSpec.model_validate`)."""
+    """A whole scenario. Build with `load_scenario` (or `ScenarioSpec.model_validate`).
 
-    name: str = "unnamed"
-    description: str = ""
-    seed: Annotated[int, Field(ge=0)] = 0
-    terrain: TerrainSpec = TerrainSpec()
-    lighting: LightingSpec = LightingSpec()
-    lander: LanderSpec = LanderSpec()
-    camera: CameraSpec = CameraSpec()
-    approach: ApproachSpec = ApproachSpec()
-    navigation: NavigationSpec = NavigationSpec()
-    hda: HdaSpec = HdaSpec()
-    guidance: GuidanceSpec = GuidanceSpec()
-    success: SuccessSpec = SuccessSpec()
-    dispersions: DispersionSpec = DispersionSpec()
-    faults: FaultSpec = FaultSpec()
-    sim: SimSpec = SimSpec()
+    Frames: W is the ILS frame, origin at the intended landing site on the surface, z up,
+    x along the approach ground track, y completing a right-handed frame (left of the
+    track looking downrange). B is the body frame, origin at the centre of mass, z_B along
+    the thrust. C is the OpenCV camera frame (x right, y down, z along the optical axis).
+    SI units; angles in degrees only in keys ending in _deg; quaternions (w, x, y, z).
+    """
+
+    name: str = Field(
+        "unnamed",
+        title="Scenario name",
+        description="Name in summary.json, the recording id and campaign messages.",
+    )
+    description: str = Field(
+        "",
+        title="Scenario description",
+        description="Free text; the simulation does not read it (it enters the spec's hash).",
+    )
+    seed: Annotated[int, Field(ge=0)] = Field(
+        0,
+        title="Random seed",
+        description="Seed of the run's random streams (terrain, its texture, noise), an "
+        "integer >= 0; lander run --seed replaces it, lander mc uses its campaign seed.",
+    )
+    terrain: TerrainSpec = Field(
+        TerrainSpec(),
+        title="Terrain",
+        description="The terrain: procedural relief, craters and rocks, or an imported DEM.",
+    )
+    lighting: LightingSpec = Field(
+        LightingSpec(), title="Lighting", description="The sun, fixed for the run."
+    )
+    lander: LanderSpec = Field(
+        LanderSpec(), title="Lander", description="The vehicle: masses, engine, legs, hull."
+    )
+    camera: CameraSpec = Field(
+        CameraSpec(),
+        title="Camera",
+        description="The descent camera: resolution, intrinsics and mounting in B.",
+    )
+    approach: ApproachSpec = Field(
+        ApproachSpec(), title="Approach", description="The initial state in W at t = 0."
+    )
+    navigation: NavigationSpec = Field(
+        NavigationSpec(),
+        title="Navigation errors",
+        description="Bias and noise of what the flight software knows of the state.",
+    )
+    hda: HdaSpec = Field(
+        HdaSpec(),
+        title="Site selection (HDA)",
+        description="The selector, the imaging window and the HDA pipeline's settings.",
+    )
+    guidance: GuidanceSpec = Field(
+        GuidanceSpec(),
+        title="Guidance and control",
+        description="Divert guidance and the controller.",
+    )
+    success: SuccessSpec = Field(
+        SuccessSpec(),
+        title="Landing success criteria",
+        description="The limits the judge holds the touchdown against.",
+    )
+    dispersions: DispersionSpec = Field(
+        DispersionSpec(),
+        title="Monte Carlo dispersions",
+        description="What lander mc draws per run (lander run ignores it).",
+    )
+    faults: FaultSpec = Field(
+        FaultSpec(), title="Injected faults", description="Faults injected into the run."
+    )
+    sim: SimSpec = Field(
+        SimSpec(), title="Simulation", description="Time step, time limit and recording."
+    )
 
     def sha256(self) -> str:
         """Hash of the resolved spec (canonical JSON), to tie results to their scenario."""
@@ -448,6 +1100,11 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> tuple
 
 
 def _validation_error(e: ValidationError, file: str, lines: dict, sources: dict) -> InputError:
+    """The first validation error as an InputError.
+
+    ``sources`` maps key paths to the pseudo-source that set them (``--set``, ``--seed``):
+    an error on such a key names that source instead of ``file``.
+    """
     err = e.errors()[0]
     loc = tuple(x for x in err["loc"] if not (isinstance(x, str) and x.startswith("function-")))
     key = ".".join(str(x) for x in loc)
@@ -456,7 +1113,7 @@ def _validation_error(e: ValidationError, file: str, lines: dict, sources: dict)
         msg = "unknown key"
     for n in range(len(loc), 0, -1):
         if loc[:n] in sources:
-            return InputError("--set", key, msg)
+            return InputError(sources[loc[:n]], key, msg)
     line = None
     for n in range(len(loc), 0, -1):
         if loc[:n] in lines:
@@ -465,12 +1122,52 @@ def _validation_error(e: ValidationError, file: str, lines: dict, sources: dict)
     return InputError(file, key, msg, line)
 
 
-def load_scenario(path: str | Path | None, overrides=()) -> ScenarioSpec:
+def _merge(base: Any, updates: Any) -> Any:
+    """``updates`` deep-merged into ``base`` (mappings merge key by key; anything else,
+    lists included, replaces). Neither argument is modified."""
+    if isinstance(updates, BaseModel):
+        updates = updates.model_dump()
+    if not isinstance(updates, dict):
+        return updates
+    out = dict(base) if isinstance(base, dict) else {}
+    for k, v in updates.items():
+        out[k] = _merge(out.get(k), v)
+    return out
+
+
+def updated(spec: ScenarioSpec, updates: dict, source: str) -> ScenarioSpec:
+    """A new, validated spec: ``updates`` (a nested mapping, like a scenario file's)
+    deep-merged into ``spec``.
+
+    Unlike ``spec.model_copy(update=...)``, the result is validated, so a derived spec
+    obeys the same bounds as a loaded one. ``updated(spec, {"lighting":
+    {"sun_azimuth_deg": 90.0}}, "--set")`` changes one key and keeps the rest.
+
+    Args:
+        spec: the spec to start from.
+        updates: nested mapping of new values (sections as mappings; a list or tuple
+            replaces the old one whole; a section set to a mapping where it was null
+            starts from that section's defaults).
+        source: what the values came from, named in the error (``--seed``, a campaign).
+
+    Raises:
+        InputError: (source, dotted key, message) when the result is not a valid spec.
+    """
+    data = _merge(spec.model_dump(), updates)
+    try:
+        return ScenarioSpec.model_validate(data)
+    except ValidationError as e:
+        raise _validation_error(e, source, {}, {}) from None
+
+
+def load_scenario(path: str | Path | None, overrides=(), seed: int | None = None) -> ScenarioSpec:
     """Load, override and validate a scenario file.
 
     Args:
         path: the YAML file, or None for the embedded defaults.
         overrides: ``dotted.key=value`` strings (values parsed as YAML scalars/lists).
+        seed: replaces the file's (and any override's) ``seed`` (``lander run --seed``);
+            validated like the rest, a bad one reported with ``--seed`` as its source.
 
     Raises:
         InputError: with file, key path and line, for any bad input.
@@ -498,7 +1195,11 @@ def load_scenario(path: str | Path | None, overrides=()) -> ScenarioSpec:
             raise InputError(file, "", "the scenario must be a YAML mapping")
     else:
         data = {}
-    data, sources = apply_overrides(data, list(overrides))
+    data, overridden = apply_overrides(data, list(overrides))
+    sources = dict.fromkeys(overridden, "--set")
+    if seed is not None:
+        data["seed"] = seed
+        sources[("seed",)] = "--seed"
     try:
         spec = ScenarioSpec.model_validate(data)
     except ValidationError as e:
@@ -507,8 +1208,8 @@ def load_scenario(path: str | Path | None, overrides=()) -> ScenarioSpec:
         # Relative DEM paths are relative to the scenario file's folder.
         dem_path = Path(spec.terrain.dem.path)
         if not dem_path.is_absolute():
-            dem = spec.terrain.dem.model_copy(update={"path": str(Path(path).parent / dem_path)})
-            spec = spec.model_copy(update={"terrain": spec.terrain.model_copy(update={"dem": dem})})
+            new_path = str(Path(path).parent / dem_path)
+            spec = updated(spec, {"terrain": {"dem": {"path": new_path}}}, file)
     check_files(spec, file, _line_index(text))
     return spec
 

@@ -1,13 +1,19 @@
 """Scenario loading and the CLI's handling of bad input: exit 2, one line, nothing written."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from sim.cli import main
-from sim.scenario import ScenarioSpec, json_schema, load_scenario
+from sim.errors import InputError
+from sim.scenario import ScenarioSpec, json_schema, load_scenario, updated
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCHEMA_FILE = SCENARIOS / "scenario.schema.json"
+SCHEMA_LINE = "# yaml-language-server: $schema=./scenario.schema.json\n"
 
 GOOD = "name: t\nseed: 1\n"
 
@@ -107,7 +113,122 @@ def test_validate_and_schema_commands(capsys):
 def test_shipped_scenarios_validate_and_document_themselves(name):
     path = f"scenarios/{name}.yaml"
     assert load_scenario(path).name == name
-    assert open(path).readline().startswith(f"# {name}.yaml:")
+    with open(path) as f:
+        assert [f.readline(), f.readline()[: len(name) + 8]] == [SCHEMA_LINE, f"# {name}.yaml:"]
+
+
+def test_every_scenario_file_points_editors_at_the_schema():
+    files = sorted(SCENARIOS.glob("*.yaml"))
+    assert len(files) >= 4
+    for path in files:
+        with open(path) as f:
+            first = f.readline()
+        assert first == SCHEMA_LINE, f"{path.name}: the first line must be {SCHEMA_LINE!r}"
+
+
+def test_schema_file_is_what_lander_schema_prints(capsys):
+    assert main(["schema"]) == 0
+    printed = capsys.readouterr().out
+    assert printed == json.dumps(json_schema(), indent=2) + "\n"
+    assert SCHEMA_FILE.read_text() == printed, (
+        "scenarios/scenario.schema.json is stale: regenerate it with "
+        "`lander schema > scenarios/scenario.schema.json`"
+    )
+
+
+def _schema_objects(schema: dict):
+    """(where, object schema) for the root and every definition."""
+    yield "root", schema
+    yield from schema.get("$defs", {}).items()
+
+
+def test_every_schema_property_has_a_title_and_a_description():
+    schema = json_schema()
+    missing = []
+    n = 0
+    for where, obj in _schema_objects(schema):
+        if not obj.get("description", "").strip():
+            missing.append(f"{where} (section docstring)")
+        for key, prop in obj.get("properties", {}).items():
+            n += 1
+            for attr in ("title", "description"):
+                if not str(prop.get(attr, "")).strip():
+                    missing.append(f"{where}.{key}: {attr}")
+    assert n > 100 and not missing, missing
+
+
+def test_every_field_sets_its_own_title_and_description():
+    """Titles are written, not pydantic's from the field name (the schema drops a
+    section's title when it equals its model's, so the models are checked too)."""
+    seen, todo, missing = set(), [ScenarioSpec], []
+    while todo:
+        model = todo.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        for key, field in model.model_fields.items():
+            if not (field.title or "").strip() or not (field.description or "").strip():
+                missing.append(f"{model.__name__}.{key}")
+            todo += [t for t in _model_types(field.annotation) if t not in seen]
+    assert len(seen) == 20 and not missing, missing
+
+
+def _model_types(annotation) -> list[type]:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [t for a in getattr(annotation, "__args__", ()) for t in _model_types(a)]
+
+
+def test_sun_azimuth_is_documented_as_the_code_uses_it():
+    from sim.world import sun_direction_W
+
+    desc = json_schema()["$defs"]["LightingSpec"]["properties"]["sun_azimuth_deg"]["description"]
+    assert "towards the sun" in desc and "0 along +x" in desc and "90 = sun on the +y side" in desc
+    spec = load_scenario(None, ["lighting.sun_azimuth_deg=90", "lighting.sun_elevation_deg=30"])
+    d = sun_direction_W(spec)
+    assert d[1] > 0.8 and abs(d[0]) < 1e-9 and d[2] == pytest.approx(0.5)
+
+
+def test_seed_replaces_the_files_and_is_validated(tmp_path):
+    spec = load_scenario("scenarios/nominal.yaml", seed=7)
+    assert spec.seed == 7 and spec == load_scenario("scenarios/nominal.yaml", ["seed=7"])
+    assert load_scenario("scenarios/nominal.yaml", ["seed=3"], seed=7).seed == 7
+    bad_file = tmp_path / "s.yaml"
+    bad_file.write_text("seed: -4\n")
+    assert load_scenario(bad_file, seed=2).seed == 2  # the given seed replaces the file's
+    with pytest.raises(InputError) as e:
+        load_scenario("scenarios/nominal.yaml", seed=-1)
+    assert (e.value.file, e.value.key) == ("--seed", "seed")
+    assert str(e.value) == "--seed: seed: Input should be greater than or equal to 0"
+
+
+def test_updated_validates_and_matches_an_override():
+    base = load_scenario("scenarios/nominal.yaml")
+    new = updated(base, {"lighting": {"sun_azimuth_deg": 45.0}, "seed": 5}, "test")
+    same = load_scenario("scenarios/nominal.yaml", ["lighting.sun_azimuth_deg=45", "seed=5"])
+    assert new == same and new.sha256() == same.sha256()
+    assert new.lighting.sun_elevation_deg == base.lighting.sun_elevation_deg  # deep merge
+    assert updated(base, {}, "test") == base
+    zone = updated(base, {"terrain": {"zone": {"radius_m": 12.0}}}, "test").terrain.zone
+    assert zone is not None and zone.radius_m == 12.0 and zone.rock_abundance_k == 0.15
+    with pytest.raises(InputError) as e:
+        updated(base, {"lighting": {"sun_elevation_deg": 0.0}}, "a campaign")
+    assert (e.value.file, e.value.key) == ("a campaign", "lighting.sun_elevation_deg")
+    assert str(e.value).startswith("a campaign: lighting.sun_elevation_deg: Input should be")
+    with pytest.raises(InputError, match="lighting.sun_elevatio: unknown key"):
+        updated(base, {"lighting": {"sun_elevatio": 10.0}}, "test")
+    with pytest.raises(InputError, match="^test: camera: Input should be a valid dictionary"):
+        updated(base, {"camera": "throttle"}, "test")
+
+
+def test_relative_dem_path_is_relative_to_the_scenario_folder(tmp_path):
+    np.save(tmp_path / "dem.npy", np.zeros((16, 16)))
+    (tmp_path / "dem.yaml").write_text(
+        "terrain:\n  source: dem\n  dem:\n    path: dem.npy\n    posting_m: 2.0\n"
+    )
+    spec = load_scenario(tmp_path / "dem.yaml")
+    assert spec.terrain.dem.path == str(tmp_path / "dem.npy")
+    assert spec.terrain.dem.posting_m == 2.0
 
 
 def test_missing_network_model_is_bad_input_and_nothing_is_written(tmp_path, capsys):
