@@ -6,15 +6,12 @@ along +z with y down. `R_WC_from_mujoco` is the one place that converts.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco  # MUJOCO_GL is set before this, by importing the `sim` package
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from sim.world import World  # noqa: E402
+from sim.world import World
 
 # MuJoCo camera axes -> OpenCV camera axes: x stays, y and z flip.
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])

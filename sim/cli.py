@@ -17,8 +17,24 @@ from sim.errors import InputError
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows ``(default: X)`` after each option's help, except where there is none to show."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return action.help
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as one line with exit status 2."""
+    """argparse that reports usage errors as one line with exit status 2.
+
+    Every option's help shows its default.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         print(f"lander: {message}", file=sys.stderr)
@@ -40,10 +56,7 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 def _load(args):
     from sim.scenario import load_scenario
 
-    spec = load_scenario(args.scenario, args.overrides)
-    if getattr(args, "seed", None) is not None:
-        spec = spec.model_copy(update={"seed": args.seed})
-    return spec
+    return load_scenario(args.scenario, args.overrides, seed=getattr(args, "seed", None))
 
 
 # --------------------------------------------------------------------------- commands
@@ -87,7 +100,13 @@ def cmd_bench(args) -> int:
 def cmd_replay(args) -> int:
     from sim.recording import replay
 
-    return replay(Path(args.rrd), web=args.web, port=args.port)
+    return replay(
+        Path(args.rrd),
+        web=args.web,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+        bind=args.bind,
+    )
 
 
 def cmd_mc(args) -> int:
@@ -127,11 +146,12 @@ def cmd_ship_model(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `lander`."""
     p = _Parser(prog="lander", description="Closed-loop lunar landing HDA testbed")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("run", help="fly one scenario to touchdown")
     _scenario_args(s)
-    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--seed", type=int, default=None, help=_SEED_HELP)
     s.add_argument("--out", default="out/run", help="output folder (summary.json, run.rrd)")
     s.set_defaults(func=cmd_run)
 
@@ -144,18 +164,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("render", help="render the first camera frame with its truth")
     _scenario_args(s)
-    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--seed", type=int, default=None, help=_SEED_HELP)
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("replay", help="open a run's recording in the rerun viewer")
     s.add_argument("rrd", help="a run.rrd file")
-    s.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost")
-    s.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
+    s.add_argument(
+        "--web", action="store_true", help="serve rerun's web viewer instead of opening one"
+    )
+    s.add_argument("--web-port", type=int, default=9090, help="web viewer page port (--web)")
+    s.add_argument(
+        "--grpc-port", type=int, default=9876, help="port the viewer's data comes from (--web)"
+    )
+    s.add_argument(
+        "--bind", default="127.0.0.1", help="address the web viewer listens on (--web)"
+    )
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("bench", help="benchmarks (numbers for README.md)")
-    s.add_argument("what", choices=["render", "guidance", "hda", "loop", "mc"])
+    s.add_argument(
+        "what", choices=["render", "guidance", "hda", "loop", "mc"], help="what to measure"
+    )
     s.add_argument("--scenario", default=None, help="scenario (default scenarios/nominal.yaml)")
     s.add_argument("--repeats", type=int, default=None, help="repetitions (bench-specific)")
     s.set_defaults(func=cmd_bench)
@@ -211,11 +241,28 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("lander: interrupted", file=sys.stderr)
         return 130
+    except ImportError as e:
+        if "pip install" not in str(e):  # not an optional extra: a broken install
+            raise
+        print(f"lander: {e}", file=sys.stderr)  # an optional extra is not installed
+        return EXIT_INTERNAL
     except Exception as e:  # noqa: BLE001 - the boundary: report, never a raw traceback dump
         print(f"lander: internal error: {type(e).__name__}: {e}", file=sys.stderr)
         if _debug():
             traceback.print_exc()
         return EXIT_INTERNAL
+
+
+_SEED_HELP = "scenario seed (replaces the file's seed; default: the file's)"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lunar-hda-testbed")
+    except PackageNotFoundError:  # pragma: no cover - running from a tree, not installed
+        return "unknown (not installed)"
 
 
 def _debug() -> bool:

@@ -8,9 +8,13 @@ complete, so a killed run never leaves a half file under the final name.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
+import uuid
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import rerun as rr
@@ -25,8 +29,20 @@ TERRAIN, ROCKS, LANDER = "world/terrain", "world/rocks", "world/lander"
 CAMERA = "world/lander/camera"
 TRAJ_ACTUAL, TRAJ_PLAN = "world/trajectory/actual", "world/trajectory/plan"
 SITES, SFM_POINTS = "world/sites", "world/sfm/points"
-HDA_MASK, HDA_QUADTREE, HDA_DETECTIONS = "hda/mask", "hda/quadtree", "hda/detections"
-PLOTS = ("altitude", "speed", "fuel", "throttle", "tilt")
+ILS, LANDER_BODY, DEPTH_POINTS = "world/ils", "world/lander/body", "world/depth/points"
+HDA_IMAGE, HDA_MASK, HDA_DETECTIONS = "hda/image", "hda/mask", "hda/detections"
+HDA_QUADTREE, HDA_CANDIDATES, HDA_SITES = "hda/quadtree", "hda/candidates", "hda/sites"
+# The plots: entity name -> (view title with its unit, series colour).
+PLOTS = {
+    "altitude": ("altitude above ground [m]", (31, 119, 180)),
+    "speed": ("speed [m/s]", (255, 127, 14)),
+    "fuel": ("propellant [kg]", (44, 160, 44)),
+    "throttle": ("throttle [T / T_max]", (214, 39, 40)),
+    "tilt": ("tilt from vertical [deg]", (148, 103, 189)),
+}
+_DEPTH_PER_M = 50  # depth stored as uint16 in 2 cm steps (to 1310 m; beyond: no data)
+_DEPTH_CLOUD_STRIDE_PX = 4  # every 4th pixel of a frame goes into the 3D point cloud
+_DETECTION_MIN_PX = 4  # smaller connected components are specks, not detections
 _TERRAIN_MESH_POSTING_M = 1.0  # decimated for the 3D view
 _ROCK_LOG_MIN_D_M = 0.3
 _ROCK_LOG_MAX = 5000
@@ -34,16 +50,44 @@ _TRACK_EVERY = 5  # state records per re-log of the flown trajectory
 
 
 def blueprint() -> rrb.Blueprint:
-    """3D view, camera view with overlays, and the plots."""
+    """3D view, camera view, HDA view and one plot per unit.
+
+    The camera view shows the RGB frame; the truth labels and the depth are layers of it
+    that start hidden (the eye icons in the blueprint panel turn them on). The 3D view
+    draws the depth as the world-fixed point cloud of each shot, not the camera's depth
+    image, which would ride along with the lander.
+    """
+    hidden = rrb.EntityBehavior(visible=False)
+    plots = [
+        rrb.TimeSeriesView(origin=f"/plots/{name}", name=title)
+        for name, (title, _) in PLOTS.items()
+    ]
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="3D"),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin=f"/{CAMERA}", name="camera"),
-                rrb.Spatial2DView(origin="/hda", name="HDA"),
-                rrb.TimeSeriesView(origin="/plots", name="plots"),
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Spatial3DView(
+                    origin="/world",
+                    name="3D",
+                    contents=["+ /world/**", f"- /{CAMERA}/depth", f"- /{CAMERA}/labels"],
+                ),
+                rrb.Vertical(
+                    rrb.Spatial2DView(
+                        origin=f"/{CAMERA}",
+                        name="camera (RGB; labels and depth are hidden layers)",
+                        overrides={f"/{CAMERA}/labels": hidden, f"/{CAMERA}/depth": hidden},
+                    ),
+                    rrb.Spatial2DView(
+                        origin="/hda",
+                        name="HDA: mask, candidates, ranked sites (detections: hidden layer)",
+                        # Detections and quadtree cells are layers to turn on: over the
+                        # mask they bury the candidates and the ranked sites.
+                        overrides={f"/{HDA_QUADTREE}": hidden, f"/{HDA_DETECTIONS}": hidden},
+                    ),
+                ),
+                column_shares=[3, 2],
             ),
-            column_shares=[3, 2],
+            rrb.Horizontal(*plots),
+            row_shares=[3, 1],
         ),
         collapse_panels=True,
     )
@@ -80,7 +124,8 @@ class Recorder:
 
     def __init__(self, path: Path, recording_id: str, record_hz: float = 10.0):
         self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + ".partial")
+        # A name of its own per attempt: concurrent attempts at one run never share it.
+        self.tmp = self.path.with_name(f"{self.path.name}.{uuid.uuid4().hex[:12]}.partial")
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
         self.rec.save(self.tmp, default_blueprint=blueprint())
         self.period_s = 1.0 / record_hz
@@ -131,18 +176,27 @@ class Recorder:
         )
         ctx = rr.AnnotationContext([(k, L.NAMES[k], LABEL_COLORS[k]) for k in L.NAMES])
         rec.log(f"{CAMERA}/labels", ctx, static=True)
+        rec.log(HDA_DETECTIONS, ctx, static=True)
         rec.log(
             HDA_MASK,
-            rr.AnnotationContext([(0, "free", (0, 0, 0)), (1, "hazard", (255, 0, 0))]),
+            rr.AnnotationContext(
+                [(0, "free", (0, 0, 0, 0)), (1, "hazard (dilated)", (255, 0, 0, 255))]
+            ),
             static=True,
         )
         rec.log(
-            SITES,
-            rr.Points3D([[0.0, 0.0, 0.0]], radii=0.5, colors=[(255, 255, 0)], labels=["ILS"]),
+            ILS,
+            rr.Points3D(
+                [[0.0, 0.0, 0.0]], radii=0.8, colors=[(255, 255, 255)], labels=["ILS"],
+                show_labels=True,
+            ),
             static=True,
-        )
-        for name in PLOTS:
-            rec.log(f"plots/{name}", rr.SeriesLines(names=name), static=True)
+        )  # fmt: skip
+        log_lander_body(rec, built.world)
+        for name, (title, color) in PLOTS.items():
+            rec.log(
+                f"plots/{name}", rr.SeriesLines(names=title, colors=[color], widths=2), static=True
+            )
 
     def log_frame(self, t_s: float, frame, label: np.ndarray | None, pose) -> None:
         """A camera frame: RGB, depth, truth labels."""
@@ -150,41 +204,65 @@ class Recorder:
         rec = self.rec
         rec.log(f"{CAMERA}/rgb", rr.Image(frame.rgb, color_model="RGB").compress(jpeg_quality=85))
         if frame.depth_m.size:
-            rec.log(f"{CAMERA}/depth", rr.DepthImage(frame.depth_m, meter=1.0))
+            depth = frame.depth_m * _DEPTH_PER_M
+            depth_u16 = np.where(depth < 65535, np.rint(depth), 0).astype(np.uint16)
+            rec.log(f"{CAMERA}/depth", rr.DepthImage(depth_u16, meter=float(_DEPTH_PER_M)))
+            pts, colors = depth_cloud_W(frame, _DEPTH_CLOUD_STRIDE_PX)
+            rec.log(DEPTH_POINTS, rr.Points3D(pts, colors=colors, radii=0.15))
         if label is not None:
-            rec.log(f"{CAMERA}/labels", rr.SegmentationImage(label))
+            rec.log(f"{CAMERA}/labels", rr.SegmentationImage(label, opacity=0.6))
 
     def log_selection(self, t_s: float, selection) -> None:
-        """Selected and candidate sites, and the HDA's products when there are any."""
+        """Ranked sites (3D and in the reference image) and the HDA's products, if any."""
         self._time(t_s)
         rec = self.rec
-        pts = [s["centre_m"] for s in selection.sites if "centre_m" in s]
-        if pts:
-            colors = [(0, 255, 0)] + [(0, 140, 255)] * (len(pts) - 1)
-            labels = [f"#{s['rank']}" for s in selection.sites]
+        ranked = [s for s in selection.sites if "centre_m" in s]
+        if ranked:
             rec.log(
                 SITES,
                 rr.Points3D(
-                    pts, radii=[1.0] + [0.6] * (len(pts) - 1), colors=colors, labels=labels
+                    [s["centre_m"] for s in ranked],
+                    radii=[1.2] + [0.6] * (len(ranked) - 1),
+                    colors=[(0, 255, 0)] + [(0, 170, 255)] * (len(ranked) - 1),
+                    labels=[_site_label(s) for s in ranked],
+                    show_labels=True,
                 ),
             )
         r = selection.hda_result
         if r is None:
             return
         d = r.diagnostics
+        if selection.reference_image is not None:
+            rec.log(
+                HDA_IMAGE,
+                rr.Image(selection.reference_image, color_model="RGB").compress(jpeg_quality=85),
+            )
         if d.mask is not None:
-            rec.log(HDA_MASK, rr.SegmentationImage(d.mask.astype(np.uint8)))
+            rec.log(HDA_MASK, rr.SegmentationImage(d.mask.astype(np.uint8), opacity=0.35))
         if d.quadtree_cells:
             cells = np.array([c[:4] for c in d.quadtree_cells], float)
             free = np.array([bool(c[4]) for c in d.quadtree_cells])
             colors = np.where(free[:, None], [[0, 200, 0]], [[200, 0, 0]])
             rec.log(HDA_QUADTREE, rr.Boxes2D(mins=cells[:, :2], sizes=cells[:, 2:4], colors=colors))
-        elif d.candidates:
-            # Another site finder: its candidate regions take the quadtree's place.
+        if d.candidates:
             boxes = np.array([c.box_px for c in d.candidates], float)
             rec.log(
-                HDA_QUADTREE,
-                rr.Boxes2D(mins=boxes[:, :2], sizes=boxes[:, 2:4], colors=[(0, 200, 0)]),
+                HDA_CANDIDATES,
+                rr.Boxes2D(
+                    mins=boxes[:, :2], sizes=boxes[:, 2:4], colors=[(255, 255, 255)], radii=0.5
+                ),
+            )
+        if r.sites:
+            uv = np.array([s.centre_px for s in r.sites], float)
+            rec.log(
+                HDA_SITES,
+                rr.Points2D(
+                    uv,
+                    radii=[9.0] + [6.0] * (len(uv) - 1),
+                    colors=[(0, 255, 0)] + [(0, 170, 255)] * (len(uv) - 1),
+                    labels=[f"#{s.rank} J={s.cost_J:.2f}" for s in r.sites],
+                    show_labels=True,
+                ),
             )
         if d.class_map is not None:
             boxes = component_boxes(d.class_map)
@@ -192,7 +270,10 @@ class Recorder:
                 rec.log(
                     HDA_DETECTIONS,
                     rr.Boxes2D(
-                        mins=boxes[:, :2], sizes=boxes[:, 2:4], class_ids=boxes[:, 4].astype(int)
+                        mins=boxes[:, :2],
+                        sizes=boxes[:, 2:4],
+                        class_ids=boxes[:, 4].astype(int),
+                        show_labels=False,
                     ),
                 )
         if len(d.points_W):
@@ -245,6 +326,85 @@ class Recorder:
             self.tmp.unlink(missing_ok=True)
 
 
+def _site_label(site: dict) -> str:
+    j = site.get("J")
+    return f"#{site['rank']}" if j is None else f"#{site['rank']} J={j:.2f}"
+
+
+def depth_cloud_W(frame, stride_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) and RGB colours of every ``stride_px``-th pixel of a frame.
+
+    The points are placed with the frame's true camera pose at the shot, so the cloud
+    stays where it was taken while the lander flies on. Pixels without a hit are dropped.
+    """
+    depth = frame.depth_m[::stride_px, ::stride_px].astype(np.float64)
+    ok = ((depth > 0) & (depth * _DEPTH_PER_M < 65535)).ravel()
+    # Pixel (i, j) of the sub-sampled grid is pixel (s i, s j) of the frame: K maps to it.
+    S = np.diag([1.0 / stride_px, 1.0 / stride_px, 1.0])
+    p_W = frame.pose.back_project(S @ np.asarray(frame.K, float), depth).reshape(-1, 3)
+    colors = frame.rgb[::stride_px, ::stride_px].reshape(-1, 3)
+    return p_W[ok].astype(np.float32), colors[ok]
+
+
+# MuJoCo geom types drawn in the 3D view (mjtGeom values: sphere 2, capsule 3, cylinder 5).
+_GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_CYLINDER = 2, 3, 5
+
+
+def log_lander_body(rec, world) -> None:
+    """The lander's geoms (hull, nozzle, legs, pads) in its body frame, from the MuJoCo model.
+
+    Logged under ``world/lander/body``, a child of the lander's transform, so the body
+    flies with the lander.
+    """
+    m = world.model
+    gids = list(world.lander_geoms)
+    types = m.geom_type[gids]
+    size, pos = m.geom_size[gids], m.geom_pos[gids]
+    quat_wxyz = m.geom_quat[gids]
+    quat_xyzw = quat_wxyz[:, [1, 2, 3, 0]]
+    rgb = np.clip(m.geom_rgba[gids, :3] * 255, 0, 255).astype(np.uint8)
+    cyl = types == _GEOM_CYLINDER
+    if cyl.any():
+        rec.log(
+            f"{LANDER_BODY}/hull",
+            rr.Cylinders3D(
+                lengths=2 * size[cyl, 1], radii=size[cyl, 0], centers=pos[cyl],
+                quaternions=quat_xyzw[cyl], colors=rgb[cyl], fill_mode="solid",
+            ),
+            static=True,
+        )  # fmt: skip
+    cap = types == _GEOM_CAPSULE
+    if cap.any():
+        # rerun's capsule runs from its translation along +z; MuJoCo's is centred on pos.
+        axis = np.array([_z_axis(q) for q in quat_wxyz[cap]])
+        rec.log(
+            f"{LANDER_BODY}/legs",
+            rr.Capsules3D(
+                lengths=2 * size[cap, 1], radii=size[cap, 0],
+                translations=pos[cap] - axis * size[cap, 1:2], quaternions=quat_xyzw[cap],
+                colors=rgb[cap], fill_mode="solid",
+            ),
+            static=True,
+        )  # fmt: skip
+    sph = types == _GEOM_SPHERE
+    if sph.any():
+        r = size[sph, 0:1]
+        rec.log(
+            f"{LANDER_BODY}/pads",
+            rr.Ellipsoids3D(
+                centers=pos[sph], half_sizes=np.hstack([r, r, r]), colors=rgb[sph],
+                fill_mode="solid",
+            ),
+            static=True,
+        )  # fmt: skip
+
+
+def _z_axis(q_wxyz: np.ndarray) -> np.ndarray:
+    """The z axis of a frame rotated by the quaternion (w, x, y, z)."""
+    w, x, y, z = q_wxyz
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
 def terrain_mesh(terrain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A decimated triangle mesh of the fine terrain (vertices, triangles, grey colours)."""
     g = terrain.fine
@@ -277,28 +437,88 @@ def component_boxes(class_map: np.ndarray) -> np.ndarray:
             continue
         n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         for s in stats[1:]:
-            if s[4] >= 4:  # ignore specks
+            if s[4] >= _DETECTION_MIN_PX:
                 out.append([s[0], s[1], s[2], s[3], cls])
     return np.array(out, float).reshape(-1, 5)
 
 
-def replay(path: Path, web: bool = False, port: int = 9090) -> int:
-    """Open a recording in the rerun viewer (``web``: serve the web viewer on localhost)."""
+def viewer_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
+    """The one address that opens a served recording in rerun's web viewer.
+
+    The page comes from ``web_port``; the data from rerun's gRPC server on ``grpc_port``
+    (named in the ``url`` parameter). Through an SSH tunnel, forward both ports.
+    """
+    data = quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
+    return f"http://{host}:{web_port}/?url={data}"
+
+
+def replay(
+    path: Path,
+    web: bool = False,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    bind: str = "127.0.0.1",
+) -> int:
+    """Open a recording in the rerun viewer, or (``web``) serve rerun's web viewer.
+
+    The web viewer listens on ``bind`` (loopback unless asked otherwise). The viewer
+    process stops with this one (Ctrl-C or SIGTERM).
+    """
     from sim.errors import InputError
 
     if not path.is_file():
         raise InputError(str(path), "", "no such recording")
+    for name, port in (("--web-port", web_port), ("--grpc-port", grpc_port)):
+        if not 1 <= port <= 65535:
+            raise InputError(name, "", f"port {port} is not in 1..65535")
+    if web and web_port == grpc_port:
+        raise InputError("--grpc-port", "", "must differ from --web-port")
     if web:
-        # Serve the web viewer on loopback only (a headless machine: open the printed
-        # address from a browser through an SSH tunnel).
         cmd = [
-            sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1",
-            "--web-viewer-port", str(port), "--port", "0", str(path),
+            sys.executable, "-m", "rerun", "--serve-web", "--bind", bind,
+            "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(path),
         ]  # fmt: skip
-        print(f"serving {path} at http://127.0.0.1:{port} (Ctrl-C to stop)", flush=True)
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        print(f"serving {path}; open {viewer_url(web_port, grpc_port, host)}", flush=True)
+        print(f"(through SSH, forward ports {web_port} and {grpc_port}; Ctrl-C stops)", flush=True)
     else:
         cmd = [sys.executable, "-m", "rerun", str(path)]
-    return subprocess.call(cmd)
+    # Its own process group: `python -m rerun` runs the viewer binary as a child, and
+    # both must go when this process ends (else the next replay finds its ports taken).
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    previous = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        _stop_group(proc)
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """SIGTERM the process group of ``proc``; SIGKILL what is left of it after ``grace_s``."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline:
+        proc.poll()  # reap the leader, or the group never looks empty
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
+def _raise_keyboard_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 REQUIRED_ENTITIES = (
@@ -312,9 +532,12 @@ REQUIRED_ENTITIES = (
     TRAJ_ACTUAL,
     TRAJ_PLAN,
     SITES,
+    ILS,
+    DEPTH_POINTS,
+    f"{LANDER_BODY}/hull",
     *(f"plots/{p}" for p in PLOTS),
 )
-HDA_ENTITIES = (SFM_POINTS, HDA_MASK, HDA_QUADTREE, HDA_DETECTIONS)
+HDA_ENTITIES = (SFM_POINTS, HDA_IMAGE, HDA_MASK, HDA_CANDIDATES, HDA_SITES, HDA_DETECTIONS)
 
 
 def read_entities(path: Path) -> dict[str, dict]:
@@ -343,7 +566,7 @@ def check_recording(path: Path, hda: bool = False) -> list[str]:
     """
     ents = read_entities(path)
     problems = []
-    static = {TERRAIN, ROCKS, CAMERA}
+    static = {TERRAIN, ROCKS, CAMERA, ILS, f"{LANDER_BODY}/hull"}
     for name in REQUIRED_ENTITIES + (HDA_ENTITIES if hda else ()):
         e = ents.get(name)
         if e is None or e["rows"] == 0:

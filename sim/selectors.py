@@ -42,6 +42,7 @@ class Selection:
         sites: ranked candidate sites as plain dicts (for summary.json and the recording).
         compute_s: wall-clock compute time of the selection [s].
         hda_result: the HDA pipeline's result (hda selector only).
+        reference_image: the frame the HDA's mask and sites refer to (hda selector only).
     """
 
     site_W: np.ndarray | None
@@ -49,6 +50,7 @@ class Selection:
     sites: list[dict] = field(default_factory=list)
     compute_s: float = 0.0
     hda_result: HdaResult | None = None
+    reference_image: np.ndarray | None = None
 
 
 class IlsSelector:
@@ -146,11 +148,12 @@ class HdaSelector:
         result = self.pipeline.run(frames, reachable=reachable)
         compute_s = time.perf_counter() - t0
         sites = [site_to_dict(s) for s in result.sites]
+        ref = result.diagnostics.ref_index
+        image = frames[ref].image if 0 <= ref < len(frames) else None
         if not result.sites:
-            return Selection(None, result.reason or "no site", sites, compute_s, result)
-        return Selection(
-            np.asarray(result.sites[0].centre_W, float), None, sites, compute_s, result
-        )
+            return Selection(None, result.reason or "no site", sites, compute_s, result, image)
+        site_W = np.asarray(result.sites[0].centre_W, float)
+        return Selection(site_W, None, sites, compute_s, result, image)
 
 
 def site_to_dict(s) -> dict:

@@ -4,7 +4,8 @@ import os
 
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+if not os.environ.get("MUJOCO_GL"):  # unset or empty: EGL (set but empty fails in MuJoCo)
+    os.environ["MUJOCO_GL"] = "egl"
 
 
 def pytest_addoption(parser):

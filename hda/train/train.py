@@ -509,12 +509,19 @@ def add_arguments(ap) -> None:
         default=None,
         help="stop after this much training time (default 30 when --steps is absent)",
     )
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--crop", type=int, nargs=2, default=(256, 256), metavar=("W", "H"))
-    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--batch", type=int, default=8, help="images per training step")
+    ap.add_argument(
+        "--crop",
+        type=int,
+        nargs=2,
+        default=(256, 256),
+        metavar=("W", "H"),
+        help="random training crop [px]",
+    )
+    ap.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (cosine decay)")
     ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of weights, crops and batches")
     ap.add_argument("--init", default=None, help="state dict (.pt) to start from (fine-tune)")
     ap.add_argument(
         "--refresh-every",
