@@ -2,7 +2,7 @@
 
 Public API: VehicleParams, NavState, Plan, Command, DivertPlanner, PlannerConfig,
 Controller, AttitudeController. The convex reference (guidance.reference) and the
-benchmark (guidance.bench) need the test extra: pip install -e '.[test]'.
+benchmark (guidance.bench) need the bench extra: pip install -e '.[bench]'.
 """
 
 from guidance.attitude import AttitudeController

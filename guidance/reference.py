@@ -9,7 +9,7 @@ conservative). The glide slope, speed, tilt, dry-mass and terminal-gate constrai
 the planner's. Solved by cvxpy with Clarabel, built once with DPP parameters so that
 re-solves at other states or final times do not rebuild the problem.
 
-cvxpy and clarabel are test/bench extras: `pip install -e '.[test]'`.
+cvxpy and clarabel are the bench extra: `pip install -e '.[bench]'` (`.[test]` includes it).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def _import_cvxpy():
         import cvxpy as cp
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError(
-            "the convex reference needs cvxpy and clarabel: pip install -e '.[test]'"
+            "the convex reference needs cvxpy and clarabel: pip install -e '.[bench]'"
         ) from exc
     return cp
 

@@ -1,0 +1,61 @@
+"""The `lander` command line: version, help text, seeds, and the rendering environment."""
+
+import argparse
+import os
+import subprocess
+import sys
+from importlib.metadata import version
+
+import pytest
+
+from sim.cli import build_parser, main
+
+
+def _subparsers(parser: argparse.ArgumentParser, prefix=("lander",)):
+    yield prefix, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _subparsers(sub, (*prefix, name))
+
+
+def test_version_names_the_installed_package(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"lander {version('lunar-hda-testbed')}"
+
+
+def test_every_option_has_help_and_shows_its_default():
+    seen = 0
+    for path, parser in _subparsers(build_parser()):
+        text = " ".join(parser.format_help().split())
+        for a in parser._actions:
+            if not a.option_strings or a.help == argparse.SUPPRESS:
+                continue
+            if isinstance(a, argparse._HelpAction | argparse._VersionAction):
+                continue
+            seen += 1
+            name = " ".join(path) + " " + a.option_strings[-1]
+            assert a.help, f"{name} has no help text"
+            if a.default not in (None, False, argparse.SUPPRESS):
+                assert f"(default: {a.default})" in text, f"{name}: default not shown"
+    assert seen > 40  # every command's options were walked
+
+
+def test_a_negative_seed_is_bad_input_with_one_line_and_nothing_written(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "scenarios/benign.yaml", "--seed", "-1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seed" in err and "seed" in err, err
+    assert not out.exists()
+
+
+def test_an_empty_mujoco_gl_renders_as_if_unset(tmp_path):
+    env = {**os.environ, "MUJOCO_GL": ""}
+    cmd = [sys.executable, "-m", "sim.cli", "render", "scenarios/benign.yaml",
+           "--set", "camera.width_px=160", "--set", "camera.height_px=120",
+           "--out", str(tmp_path / "r")]  # fmt: skip
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "r" / "rgb.png").is_file()
