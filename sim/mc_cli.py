@@ -1,4 +1,8 @@
-"""`lander mc SCENARIO ...` and `lander mc report DIR`."""
+"""`lander mc run SCENARIO ...` and `lander mc report DIR`.
+
+`expand_shorthand` turns the older form ``lander mc SCENARIO ...`` into
+``lander mc run SCENARIO ...``; `sim.cli.main` applies it to its arguments.
+"""
 
 from __future__ import annotations
 
@@ -8,61 +12,131 @@ from pathlib import Path
 
 from sim.errors import InputError
 
+SUBCOMMANDS = ("run", "report")
+
+
+def expand_shorthand(argv: list[str]) -> list[str]:
+    """``mc SCENARIO ...`` (or ``mc -n 4 SCENARIO``) -> ``mc run SCENARIO ...``.
+
+    Anything else (other commands, ``mc run``, ``mc report``, ``mc``, ``mc -h``) is
+    returned unchanged.
+    """
+    argv = list(argv)
+    if len(argv) >= 2 and argv[0] == "mc" and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
+        return ["mc", "run", *argv[1:]]
+    return argv
+
+
+def _int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (else a one-line usage error, exit 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"want an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
 
 def add_parser(sub, scenario_args, func) -> None:
-    """Register `lander mc` on the CLI's subparsers."""
-    s = sub.add_parser(
+    """Register `lander mc run` and `lander mc report` on the CLI's subparsers.
+
+    Args:
+        sub: the `lander` subparsers action.
+        scenario_args: adds the ``scenario`` positional and ``--set`` to a parser.
+        func: the command function, called with the parsed arguments (`main`).
+    """
+    mc = sub.add_parser(
         "mc",
-        help="Monte Carlo campaign (resumable); `lander mc report DIR` rewrites the report",
-        description="Run a campaign: lander mc SCENARIO [-n RUNS] ...; or: lander mc report DIR",
+        help="Monte Carlo campaigns: `lander mc run SCENARIO`, `lander mc report DIR`",
+        description="Monte Carlo campaigns. `lander mc SCENARIO ...` is short for "
+        "`lander mc run SCENARIO ...`.",
+    )
+    mc_sub = mc.add_subparsers(
+        dest="mc_command", metavar="{run,report}", required=True, parser_class=type(mc)
+    )
+
+    s = mc_sub.add_parser(
+        "run",
+        help="run or resume a campaign",
+        description="Run a campaign, or resume it: the same command on the same folder "
+        "flies only the runs that are missing. Writes DIR/runs/<index>.json, "
+        "DIR/results.parquet and DIR/report.html.",
     )
     scenario_args(s)
-    s.add_argument("extra", nargs="?", help=argparse.SUPPRESS)
-    s.add_argument("-n", "--runs", type=int, default=20, help="runs per selector")
-    s.add_argument("--seed", type=int, default=0, help="campaign seed")
-    s.add_argument("--workers", type=int, default=2, help="local worker processes (0: in-process)")
-    s.add_argument("--scheduler", default=None, help="dask scheduler address tcp://HOST:PORT")
+    s.add_argument("-n", "--runs", type=_int_at_least(1), default=20, help="runs per selector")
+    s.add_argument(
+        "--seed",
+        type=_int_at_least(0),
+        default=0,
+        help="campaign seed: run i is seeded from (seed, i); the scenario's own seed "
+        "is not used (default: %(default)s)",
+    )
+    s.add_argument(
+        "--workers",
+        type=_int_at_least(0),
+        default=2,
+        help="local worker processes (0: in this process)",
+    )
+    s.add_argument(
+        "--scheduler",
+        default=None,
+        help="dask scheduler address tcp://HOST:PORT (default: local workers)",
+    )
     s.add_argument(
         "--dask-local",
-        type=int,
+        type=_int_at_least(1),
         default=None,
         metavar="K",
-        help="start a K-worker dask LocalCluster on loopback",
+        help="start a K-worker dask LocalCluster on loopback (default: local workers)",
     )
     s.add_argument(
         "--selectors",
         default=None,
-        help="comma list, e.g. ils,oracle,hda (default: the scenario's)",
+        help="comma list, e.g. ils,oracle,hda, each flying the same runs "
+        "(default: the scenario's own selector)",
     )
-    s.add_argument("--out", default=None, help="campaign folder (default out/mc-<scenario>)")
+    s.add_argument(
+        "--record",
+        choices=("failures", "all", "none"),
+        default="failures",
+        help="which runs keep their recording DIR/runs/<name>/run.rrd (about 12 MB each)",
+    )
+    s.add_argument("--out", default=None, help="campaign folder (default: out/mc-<scenario name>)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=func)
 
+    r = mc_sub.add_parser(
+        "report",
+        help="rewrite a campaign's report.html",
+        description="Rewrite DIR/report.html from the campaign's run records.",
+    )
+    r.add_argument("dir", help="the campaign folder (holds campaign.json)")
+    r.set_defaults(func=func)
+
 
 def main(args) -> int:
-    """Run or resume a campaign, or rewrite a campaign's report."""
-    if args.scenario == "report":
+    """Run or resume a campaign (``mc run``), or rewrite its report (``mc report``)."""
+    if args.mc_command == "report":
         from sim.report import write_report
 
-        if not args.extra:
-            raise InputError("lander mc report", "DIR", "give the campaign folder")
-        d = Path(args.extra)
+        d = Path(args.dir)
         if not (d / "campaign.json").is_file():
             raise InputError(str(d), "", "not a campaign folder (no campaign.json)")
         print(f"wrote {write_report(d)}")
         return 0
-    if args.extra:
-        raise InputError("lander mc", args.extra, "unexpected argument")
-    if args.runs < 1:
-        raise InputError("-n", "runs", "must be at least 1")
-    from sim.montecarlo import format_summary, run_campaign
+    from sim.montecarlo import SELECTORS, format_summary, run_campaign
     from sim.scenario import load_scenario
 
-    spec = load_scenario(args.scenario, args.overrides)
     selectors = [s.strip() for s in args.selectors.split(",")] if args.selectors else None
     for s in selectors or []:
-        if s not in ("ils", "oracle", "hda"):
-            raise InputError("--selectors", s, "unknown selector (ils, oracle, hda)")
+        if s not in SELECTORS:
+            raise InputError("--selectors", s, f"unknown selector ({', '.join(SELECTORS)})")
+    spec = load_scenario(args.scenario, args.overrides)
     out = Path(args.out) if args.out else Path("out") / f"mc-{spec.name}"
     result = run_campaign(
         spec,
@@ -74,6 +148,7 @@ def main(args) -> int:
         dask_local=args.dask_local,
         selectors=selectors,
         progress=not args.no_progress and sys.stderr.isatty(),
+        record=args.record,
     )
     print(format_summary(result))
     print(f"results: {out / 'results.parquet'}, report: {out / 'report.html'}")

@@ -11,8 +11,15 @@ comparing selectors) and keeps everything in one folder ``DIR``:
   ``DIR/runs/<selector>-<run_index>.json`` (``selectors=[...]``): one record per run,
   written atomically when the run ends. Record ``index`` is ``run_index`` without
   selectors and ``selector_position * n_runs + run_index`` with them, so it is unique.
-  ``DIR/runs/<name>/`` is the run's own output folder (``run_fn``'s ``out_dir``).
-- ``DIR/results.parquet``: one flat row per record, rebuilt from the run files.
+- ``DIR/runs/<name>/run.rrd``: the run's recording, kept as ``record`` says:
+  ``failures`` (the default) keeps failed runs' recordings only, ``all`` every one,
+  ``none`` records nothing. A kept recording is named in the record (``recording``,
+  relative to ``DIR``). Each attempt flies into its own hidden folder
+  ``DIR/runs/.<name>.<random>.tmp/`` (``run_fn``'s ``out_dir``), which becomes
+  ``DIR/runs/<name>/`` when kept and is removed otherwise, so campaigns resumed at the
+  same time on one ``DIR`` never write to the same file.
+- ``DIR/results.parquet``: one flat row per record, rebuilt from the run files; its
+  schema metadata holds the scenario sha256, the package version and each column's unit.
 - ``DIR/report.html``: the self-contained report (`sim.report.write_report`).
 
 Each run's dispersions come from the campaign seed and the run index alone (the
@@ -27,6 +34,7 @@ import copy
 import importlib
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -38,16 +46,21 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from sim.atomic import atomic_write_bytes, atomic_write_json  # noqa: F401 - re-exported
+from sim.atomic import TMP_SUFFIX, atomic_write_bytes, atomic_write_json, temp_name
 from sim.errors import InputError
 from sim.executors import make_executor
-from sim.scenario import ScenarioSpec
+from sim.scenario import ScenarioSpec, updated
 from sim.seeding import run_streams
 from sim.stats import success_table
 
 DEFAULT_RUN_FN = "sim.runner:run_one"
 RECORD_SCHEMA_VERSION = 1
 SELECTORS = ("ils", "oracle", "hda")
+# Which runs keep their recording (``run_campaign(record=...)``, ``lander mc --record``).
+RECORD_MODES = ("failures", "all", "none")
+PACKAGE = "lunar-hda-testbed"
+# Temporary files and attempt folders untouched for this long belong to a dead campaign.
+_STALE_TEMP_AGE_S = 3600.0
 # DESIGN.md section 5, in its order; parquet gets one bool column per mode.
 FAILURE_MODES = (
     "tipped_over",
@@ -263,23 +276,29 @@ def execute_run(task: dict) -> dict:
     """Fly one run of a campaign and return its record (runs in a worker process).
 
     Any exception of the run function is caught and recorded as ``sim_error`` with its
-    traceback, so a failing run never stops a campaign.
+    traceback, so a failing run never stops a campaign. The run function writes into a
+    fresh attempt folder next to the run's folder; `keep_or_drop` then keeps it as the
+    run's folder (when ``record_mode`` says so) or removes it.
 
     Args:
         task: ``record`` (the record so far, without outcome), ``run_spec`` (the
-            dispersed spec as JSON data), ``terrain_seed``, ``run_fn`` and ``out_dir``.
+            dispersed spec as JSON data), ``terrain_seed``, ``truth``, ``run_fn``,
+            ``run_dir`` (the run's folder ``DIR/runs/<name>``) and ``record_mode``
+            (one of `RECORD_MODES`).
     """
     record = copy.deepcopy(task["record"])
+    run_dir = Path(task["run_dir"])
+    mode = task.get("record_mode", "failures")
+    attempt_dir = temp_name(run_dir) if mode != "none" else None
     start_s = time.perf_counter()
     try:
         run_spec = ScenarioSpec.model_validate(task["run_spec"])
         fn = resolve_run_fn(task["run_fn"])
-        out_dir = Path(task["out_dir"]) if task.get("out_dir") else None
         kwargs = {"truth": task["truth"]} if task.get("truth") else {}
         summary = fn(
             run_spec,
             run_index=record["run_index"],
-            out_dir=out_dir,
+            out_dir=attempt_dir,
             terrain_seed=task["terrain_seed"],
             **kwargs,
         )
@@ -295,7 +314,31 @@ def execute_run(task: dict) -> dict:
         record["summary"] = None
         record["error"] = traceback.format_exc()
     record["wall_s"] = time.perf_counter() - start_s
+    keep = mode == "all" or (mode == "failures" and not record["success"])
+    record["recording"] = keep_or_drop(attempt_dir, run_dir, keep)
     return record
+
+
+def keep_or_drop(attempt_dir: Path | None, run_dir: Path, keep: bool) -> str | None:
+    """Make an attempt's folder the run's folder, or remove it; return the recording.
+
+    A run's folder left by an earlier attempt is replaced (``keep``) or removed, so that
+    ``DIR/runs/<name>/`` always belongs to the run's record.
+
+    Returns:
+        The kept recording (the folder's first ``*.rrd``) as a path relative to the
+        campaign folder, ``runs/<name>/run.rrd``; None when nothing was kept.
+    """
+    made = attempt_dir is not None and attempt_dir.is_dir() and any(attempt_dir.iterdir())
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    if not (made and keep):
+        if attempt_dir is not None:
+            shutil.rmtree(attempt_dir, ignore_errors=True)
+        return None
+    os.replace(attempt_dir, run_dir)
+    recordings = sorted(run_dir.glob("*.rrd"))
+    return f"{run_dir.parent.name}/{run_dir.name}/{recordings[0].name}" if recordings else None
 
 
 def comparable_record(record: dict) -> dict:
@@ -371,30 +414,34 @@ def load_campaign(out_dir: str | Path) -> tuple[dict, list[dict]]:
     return meta, records
 
 
-def _check_or_write_meta(out_dir: Path, meta: dict) -> None:
+def _check_meta(out_dir: Path, meta: dict) -> bool:
+    """Refuse a folder holding another campaign; True when ``campaign.json`` needs writing.
+
+    Raises:
+        InputError: naming ``campaign.json`` and the key that differs.
+    """
     path = out_dir / "campaign.json"
     old = _read_json(path) if path.exists() else None
-    if old is not None:
-        if old.get("scenario_sha256") != meta["scenario_sha256"]:
+    if old is None:
+        return True
+    if old.get("scenario_sha256") != meta["scenario_sha256"]:
+        raise InputError(
+            str(path),
+            "scenario_sha256",
+            f"this folder holds a campaign of another scenario "
+            f"({str(old.get('scenario_sha256'))[:12]}, not {meta['scenario_sha256'][:12]}); "
+            "use another output folder",
+        )
+    for key in ("seed", "selectors", "run_fn"):
+        if old.get(key) != meta[key]:
             raise InputError(
                 str(path),
-                "scenario_sha256",
-                f"this folder holds a campaign of another scenario "
-                f"({str(old.get('scenario_sha256'))[:12]}, not {meta['scenario_sha256'][:12]}); "
+                key,
+                f"this folder holds a campaign with {key} {old.get(key)!r}, not {meta[key]!r}; "
                 "use another output folder",
             )
-        for key in ("seed", "selectors", "run_fn"):
-            if old.get(key) != meta[key]:
-                raise InputError(
-                    str(path),
-                    key,
-                    f"this folder holds a campaign with {key} {old.get(key)!r}, not {meta[key]!r}; "
-                    "use another output folder",
-                )
-        if old == meta:
-            return
     # n_runs may change between sessions: the campaign then grows, or reports its first n.
-    atomic_write_json(path, meta)
+    return old != meta
 
 
 # --------------------------------------------------------------------------- rows
@@ -408,7 +455,7 @@ def record_row(record: dict, failure_modes: Iterable[str] = FAILURE_MODES) -> di
     position = list(touchdown.get("position_m") or []) + [None, None, None]
     modes = list(record.get("failure_modes") or [])
     row = {
-        "index": record["index"],
+        "record_index": record["index"],
         "run_index": record["run_index"],
         "selector": record.get("selector"),
         "campaign_seed": record["campaign_seed"],
@@ -432,6 +479,7 @@ def record_row(record: dict, failure_modes: Iterable[str] = FAILURE_MODES) -> di
             "fuel_used_kg": guidance.get("fuel_used_kg"),
             "hda_latency_s": hda.get("latency_s"),
             "wall_s": record.get("wall_s"),
+            "recording": record.get("recording"),
         }
     )
     for key, value in (record.get("dispersion") or {}).items():
@@ -439,25 +487,54 @@ def record_row(record: dict, failure_modes: Iterable[str] = FAILURE_MODES) -> di
     return row
 
 
-def write_parquet(records: list[dict], path: Path) -> None:
-    """Write ``results.parquet`` (one row per record) atomically."""
+# Column name endings and their units (SI; degrees only in _deg columns).
+_UNIT_SUFFIXES = (("_mps", "m/s"), ("_deg", "deg"), ("_kg", "kg"), ("_m", "m"), ("_s", "s"))
+
+
+def column_unit(name: str) -> str:
+    """The unit of a results column, from its name's ending; ``""`` when it has none."""
+    return next((unit for suffix, unit in _UNIT_SUFFIXES if name.endswith(suffix)), "")
+
+
+def package_version() -> str:
+    """The installed version of this package (``"unknown"`` when it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(PACKAGE)
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def write_parquet(records: list[dict], path: Path, meta: dict | None = None) -> None:
+    """Write ``results.parquet`` (one row per record, no index column) atomically.
+
+    The schema metadata holds ``scenario_name``, ``scenario_sha256``, ``seed``,
+    ``n_runs`` (from the campaign's ``meta``), ``package_version`` and ``units`` (JSON:
+    column -> unit, ``""`` for columns without one).
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     seen = {m for r in records for m in r.get("failure_modes") or []}
     modes = list(FAILURE_MODES) + sorted(seen - set(FAILURE_MODES))
     rows = [record_row(r, modes) for r in records]
-    table = pa.Table.from_pylist(rows) if rows else pa.table({"index": pa.array([], pa.int64())})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    table = (
+        pa.Table.from_pylist(rows) if rows else pa.table({"record_index": pa.array([], pa.int64())})
+    )
+    meta = meta or {}
+    metadata = {
+        "scenario_name": str(meta.get("scenario_name", "")),
+        "scenario_sha256": str(meta.get("scenario_sha256", "")),
+        "seed": json.dumps(meta.get("seed")),
+        "n_runs": json.dumps(meta.get("n_runs")),
+        "package_version": package_version(),
+        "units": json.dumps({name: column_unit(name) for name in table.column_names}),
+    }
+    table = table.replace_schema_metadata(metadata)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
 # --------------------------------------------------------------------------- campaign
@@ -477,14 +554,74 @@ class CampaignResult:
     table: list[dict] = field(default_factory=list)
 
 
-class _Progress:
-    """A rich progress bar with ETA and running success rates; silent when off or no TTY."""
+def eta_s(elapsed_s: float, completed: int, remaining: int, parallel: int) -> float | None:
+    """Seconds left to fly ``remaining`` runs, from the mean run time so far.
 
-    def __init__(self, enabled: bool, total: int, done: list[dict], selectors):
+    ``completed`` runs ended in ``elapsed_s`` on ``parallel`` workers. While no more
+    runs than workers have ended, they flew side by side, each taking about
+    ``elapsed_s``; later each worker has flown ``completed / parallel`` runs in
+    ``elapsed_s``. The remaining runs share the workers the same way.
+
+    Returns:
+        None until a run has ended (no estimate yet); 0.0 when nothing remains.
+    """
+    if remaining <= 0:
+        return 0.0
+    if completed < 1:
+        return None
+    parallel = max(1, parallel)
+    mean_run_s = elapsed_s * min(completed, parallel) / completed
+    return remaining * mean_run_s / min(parallel, remaining)
+
+
+class Eta:
+    """A steady time to go: re-estimated as each run ends, counting down in between.
+
+    Args:
+        remaining: runs this session has to fly.
+        parallel: runs flown at the same time (the number of workers).
+        start_s: when the session started (a `time.monotonic` reading).
+    """
+
+    def __init__(self, remaining: int, parallel: int, start_s: float):
+        self.remaining = remaining
+        self.parallel = parallel
+        self.start_s = start_s
+        self.completed = 0
+        self.finish_s: float | None = start_s if remaining <= 0 else None
+
+    def run_ended(self, now_s: float) -> None:
+        """Count one ended run and re-estimate the finish time."""
+        self.completed += 1
+        self.remaining = max(0, self.remaining - 1)
+        left_s = eta_s(now_s - self.start_s, self.completed, self.remaining, self.parallel)
+        self.finish_s = None if left_s is None else now_s + left_s
+
+    def left_s(self, now_s: float) -> float | None:
+        """Seconds to go at ``now_s`` (None before the first run ended)."""
+        return None if self.finish_s is None else max(0.0, self.finish_s - now_s)
+
+
+def format_eta(left_s: float | None) -> str:
+    """``ETA h:mm:ss``, or ``ETA --`` while there is no estimate."""
+    if left_s is None:
+        return "ETA --"
+    total_s = int(round(left_s))
+    return f"ETA {total_s // 3600}:{total_s // 60 % 60:02d}:{total_s % 60:02d}"
+
+
+class _Progress:
+    """A rich progress bar with a steady ETA and running success rates.
+
+    Silent when off or when stderr is not a terminal.
+    """
+
+    def __init__(self, enabled: bool, total: int, done: list[dict], selectors, parallel: int):
         self.selectors = selectors
         self.counts = {s: [0, 0] for s in selectors}  # selector -> [successes, runs]
         for r in done:
             self._count(r)
+        self.eta = Eta(total - len(done), parallel, time.monotonic())
         self.bar = None
         if enabled and sys.stderr.isatty():
             from rich.console import Console
@@ -492,18 +629,26 @@ class _Progress:
                 BarColumn,
                 MofNCompleteColumn,
                 Progress,
+                ProgressColumn,
                 TextColumn,
                 TimeElapsedColumn,
-                TimeRemainingColumn,
             )
+            from rich.text import Text
+
+            eta = self.eta
+
+            class EtaColumn(ProgressColumn):
+                def render(self, task):
+                    return Text(
+                        format_eta(eta.left_s(time.monotonic())), style="progress.remaining"
+                    )
 
             self.bar = Progress(
                 TextColumn("runs"),
                 BarColumn(bar_width=20),
                 MofNCompleteColumn(),
                 TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
+                EtaColumn(),
                 TextColumn("{task.fields[rates]}"),
                 console=Console(file=sys.stderr),
             )
@@ -523,6 +668,7 @@ class _Progress:
 
     def add(self, record):
         self._count(record)
+        self.eta.run_ended(time.monotonic())
         if self.bar is not None:
             self.bar.update(self.task, advance=1, rates=self._rates())
 
@@ -539,8 +685,34 @@ def _worker_died_record(task: dict, exc: BaseException) -> dict:
         summary=None,
         error=f"worker process died: {exc!r}",
         wall_s=None,
+        recording=None,
     )
     return record
+
+
+def _age_s(path: Path, now_s: float) -> float:
+    """Seconds since ``path`` (a file, or a folder and what it holds) last changed."""
+    paths = [path, *path.iterdir()] if path.is_dir() else [path]
+    return now_s - max(p.stat().st_mtime for p in paths)
+
+
+def remove_stale_temps(runs_dir: Path, max_age_s: float = _STALE_TEMP_AGE_S) -> None:
+    """Remove temporary files and attempt folders left by killed campaigns.
+
+    Only those untouched for ``max_age_s``: a campaign running at the same time on the
+    same folder keeps its own.
+    """
+    now_s = time.time()
+    for tmp in runs_dir.glob(f".*{TMP_SUFFIX}"):
+        try:
+            if _age_s(tmp, now_s) < max_age_s:
+                continue
+            if tmp.is_dir():
+                shutil.rmtree(tmp)
+            else:
+                tmp.unlink()
+        except FileNotFoundError:  # its campaign finished it meanwhile
+            continue
 
 
 def run_campaign(
@@ -555,8 +727,11 @@ def run_campaign(
     run_fn: str = DEFAULT_RUN_FN,
     progress: bool = True,
     report: bool = True,
+    record: str = "failures",
 ) -> CampaignResult:
     """Run (or resume) a Monte Carlo campaign into ``out_dir``.
+
+    Bad input raises before anything is written.
 
     Args:
         spec: the scenario; its ``dispersions`` section says what varies.
@@ -572,6 +747,8 @@ def run_campaign(
             ``fn(run_spec, run_index=i, out_dir=..., terrain_seed=...)`` -> summary dict.
         progress: show a progress bar on stderr (only when it is a terminal).
         report: write ``report.html`` at the end.
+        record: which recordings to keep (`RECORD_MODES`): ``failures`` (failed runs
+            only), ``all``, or ``none`` (``run_fn`` gets ``out_dir=None``).
 
     Returns:
         The campaign's records (all planned runs) and its success table.
@@ -582,6 +759,10 @@ def run_campaign(
     """
     if n_runs < 1:
         raise InputError("-n", "n_runs", f"must be at least 1, got {n_runs}")
+    if seed < 0:
+        raise InputError("--seed", "seed", f"must be at least 0, got {seed}")
+    if record not in RECORD_MODES:
+        raise InputError("--record", record, f"want one of {', '.join(RECORD_MODES)}")
     if selectors is not None:
         selectors = tuple(selectors)
         bad = [s for s in selectors if s not in SELECTORS]
@@ -594,39 +775,34 @@ def run_campaign(
     start_s = time.perf_counter()
     out_dir = Path(out_dir)
     runs_dir = out_dir / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    _check_or_write_meta(
-        out_dir,
-        {
-            "schema_version": RECORD_SCHEMA_VERSION,
-            "scenario_name": spec.name,
-            "scenario_sha256": spec.sha256(),
-            "n_runs": int(n_runs),
-            "seed": int(seed),
-            "selectors": list(selectors) if selectors is not None else None,
-            "run_fn": run_fn,
-            "scenario": spec.model_dump(mode="json"),
-        },
-    )
-    for stale in runs_dir.glob(".*.tmp"):  # left by a process killed mid-write
-        stale.unlink(missing_ok=True)
+    meta = {
+        "schema_version": RECORD_SCHEMA_VERSION,
+        "scenario_name": spec.name,
+        "scenario_sha256": spec.sha256(),
+        "n_runs": int(n_runs),
+        "seed": int(seed),
+        "selectors": list(selectors) if selectors is not None else None,
+        "run_fn": run_fn,
+        "scenario": spec.model_dump(mode="json"),
+    }
+    meta_changed = _check_meta(out_dir, meta)
 
+    # Plan (reading only): the runs already there, and every other run's dispersed
+    # spec, which may still turn out impossible (InputError) before anything is written.
     done: dict[str, dict] = {}
     tasks: dict[str, dict] = {}
     samples: dict[int, tuple] = {}
     for selector, run_index, index in _plan(n_runs, selectors):
         name = run_name(selector, run_index)
-        record = _read_json(runs_dir / f"{name}.json")
-        if record is not None and record.get("index") == index:
-            done[name] = record
+        old = _read_json(runs_dir / f"{name}.json")
+        if old is not None and old.get("index") == index:
+            done[name] = old
             continue
         if run_index not in samples:
             samples[run_index] = sample_run(spec, seed, run_index)
         run_spec, values, terrain_seed = samples[run_index]
         if selector is not None:
-            run_spec = run_spec.model_copy(
-                update={"hda": run_spec.hda.model_copy(update={"selector": selector})}
-            )
+            run_spec = updated(run_spec, {"hda": {"selector": selector}}, "--selectors")
         tasks[name] = {
             "record": {
                 "schema_version": RECORD_SCHEMA_VERSION,
@@ -647,12 +823,21 @@ def run_campaign(
             "terrain_seed": terrain_seed,
             "truth": truth_of(spec, values),
             "run_fn": run_fn,
-            "out_dir": str(runs_dir / name),
+            "run_dir": str(runs_dir / name),
+            "record_mode": record,
         }
+
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    if meta_changed:
+        atomic_write_json(out_dir / "campaign.json", meta)
+    remove_stale_temps(runs_dir)
 
     resumed_runs = len(done)
     table_selectors = selectors if selectors is not None else (spec.hda.selector,)
-    bar = _Progress(progress, len(done) + len(tasks), list(done.values()), table_selectors)
+    parallel = dask_local or (max(1, workers) if not scheduler else 1)
+    bar = _Progress(
+        progress, len(done) + len(tasks), list(done.values()), table_selectors, parallel
+    )
 
     def finish(name: str, record: dict) -> None:
         atomic_write_json(runs_dir / f"{name}.json", record)
@@ -685,8 +870,8 @@ def run_campaign(
     finally:
         bar.close()
 
-    _, records = load_campaign(out_dir)
-    write_parquet(records, out_dir / "results.parquet")
+    meta, records = load_campaign(out_dir)
+    write_parquet(records, out_dir / "results.parquet", meta)
     result = CampaignResult(
         out_dir=out_dir,
         scenario_name=spec.name,

@@ -1,11 +1,18 @@
-"""The campaign report: one self-contained HTML file with its plots embedded.
+"""The campaign report: one HTML file with its plots embedded.
 
 `write_report` reads a campaign folder (``campaign.json`` and ``runs/*.json``, see
 `sim.montecarlo`) and writes ``report.html``: success rate with its 95 % Wilson interval
-per selector, failure-mode counts, touchdown points, miss-distance and propellant
-histograms, success against sun elevation and rock abundance (when dispersed) and HDA
-latency against its budget. Plots are matplotlib PNGs inlined as base64 data URIs, so
-the file can be mailed or archived alone.
+per selector, failure-mode counts and, for each failure mode, its runs (links to
+``runs/<name>.json`` and to the run's recording where one was kept), touchdown points,
+miss-distance and propellant histograms, success against sun elevation and rock
+abundance (when dispersed) and site-selection latency against its budget. Plots are
+matplotlib PNGs inlined as base64 data URIs, so the page shows its plots even when
+mailed alone (the run links then need the campaign folder next to it).
+
+Selectors often coincide (they fly the same runs; ILS touchdowns sit on the ILS), so
+touchdowns and histograms are small multiples, one panel per selector, and a selector
+without data gets no panel. Figures are drawn at 100 dpi and shown at their own size,
+with fonts of at least 11 pt.
 
 Touchdown points are drawn over the truth safety map when the run summaries carry one
 (optional): ``summary["site"]["safety_map"] = {"path": PNG or .npy file, "extent_m":
@@ -24,24 +31,43 @@ import numpy as np
 from sim.stats import success_table, wilson_interval
 
 _COLOURS = {"ils": "tab:blue", "oracle": "tab:green", "hda": "tab:orange"}
+_MARKERS = {"ils": "o", "oracle": "s", "hda": "^"}
+_FAILURE_COLOUR = "tab:red"
+# Shown at their own size (100 dpi, one image pixel per CSS pixel): 11 pt fonts and up.
+_DPI = 100
+_HALF_WIDTH_IN = 5.4
+_FULL_WIDTH_IN = 11.0
+_STYLE = {
+    "font.size": 12,
+    "axes.titlesize": 13,
+    "axes.labelsize": 12,
+    "xtick.labelsize": 11,
+    "ytick.labelsize": 11,
+    "legend.fontsize": 11,
+    "figure.titlesize": 13,
+}
 
 
 def _colour(selector) -> str:
     return _COLOURS.get(selector, "tab:gray")
 
 
-def _figure(width_in: float = 6.0, height_in: float = 4.0):
-    # Figure() without pyplot: no global figure state, no GUI backend needed.
+def _marker(selector) -> str:
+    return _MARKERS.get(selector, "D")
+
+
+def _figure(width_in: float, height_in: float, nrows: int = 1, ncols: int = 1, **share):
+    """A figure and its axes (a flat array), without pyplot: no global state, no GUI."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), dpi=100)
-    return fig, fig.add_subplot(1, 1, 1)
+    fig = Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False, **share)
+    return fig, axes.ravel()
 
 
 def _png_data_uri(fig) -> str:
     buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format="png")
+    fig.savefig(buf, format="png", dpi=_DPI)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
@@ -56,12 +82,30 @@ def _get(record: dict, *path):
 
 def _values(records, *path) -> np.ndarray:
     vals = [_get(r, *path) for r in records]
-    return np.array([v for v in vals if isinstance(v, int | float)], dtype=float)
+    return np.array(
+        [v for v in vals if isinstance(v, int | float) and not isinstance(v, bool)], dtype=float
+    )
+
+
+def _series(records, selectors, *path) -> list[tuple[str, np.ndarray]]:
+    """(selector, values) for each selector that has values at ``path``."""
+    out = []
+    for s in selectors:
+        vals = _values([r for r in records if r.get("selector") == s], *path)
+        if len(vals):
+            out.append((s, vals))
+    return out
+
+
+def _integer_counts(ax) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=4, integer=True))
 
 
 # --------------------------------------------------------------------------- plots
 def _plot_success(table) -> str:
-    fig, ax = _figure(5, 3.5)
+    fig, (ax,) = _figure(_HALF_WIDTH_IN, 3.6)
     names = [str(row["selector"]) for row in table]
     rates = [row["rate"] or 0.0 for row in table]
     err = [
@@ -71,7 +115,17 @@ def _plot_success(table) -> str:
     ]
     ax.bar(names, rates, color=[_colour(row["selector"]) for row in table], alpha=0.8)
     ax.errorbar(names, rates, yerr=err, fmt="none", ecolor="k", capsize=6)
-    ax.set_ylim(0, 1.05)
+    for x, row in enumerate(table):
+        ax.annotate(
+            f"{row['successes']}/{row['n']}",
+            (x, row["high"]),
+            xytext=(0, 4),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+        )
+    ax.set_ylim(0, 1.15)
+    ax.set_yticks(np.linspace(0, 1, 6))
     ax.set_ylabel("landing success rate")
     ax.set_title("Success with 95 % Wilson interval")
     return _png_data_uri(fig)
@@ -81,18 +135,26 @@ def _plot_failures(table) -> str | None:
     modes = sorted({m for row in table for m in row["failure_counts"]})
     if not modes:
         return None
-    fig, ax = _figure(7, 3.5)
-    width = 0.8 / len(table)
-    x = np.arange(len(modes))
+    fig, (ax,) = _figure(_HALF_WIDTH_IN, 1.6 + 0.22 * len(modes) * len(table))
+    height = 0.8 / len(table)
+    y = np.arange(len(modes))
     for k, row in enumerate(table):
         counts = [row["failure_counts"].get(m, 0) for m in modes]
-        ax.bar(
-            x + k * width, counts, width, label=str(row["selector"]), color=_colour(row["selector"])
+        ax.barh(
+            y - 0.4 + (k + 0.5) * height,
+            counts,
+            height,
+            label=str(row["selector"]),
+            color=_colour(row["selector"]),
         )
-    ax.set_xticks(x + 0.4 - width / 2, modes, rotation=30, ha="right")
-    ax.set_ylabel("runs")
+    ax.set_yticks(y, modes)
+    ax.invert_yaxis()
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("runs")
     ax.set_title("Failure modes (a run can have several)")
-    ax.legend()
+    ax.legend(loc="lower right")
     return _png_data_uri(fig)
 
 
@@ -114,78 +176,153 @@ def _safety_map(records) -> tuple[np.ndarray, list[float]] | None:
     return image, [float(v) for v in maps[0]["extent_m"]]
 
 
-def _plot_touchdowns(records, selectors) -> str | None:
-    if not any(_get(r, "touchdown", "position_m") for r in records):
-        return None
-    fig, ax = _figure(6, 5)
-    background = _safety_map(records)
-    if background is not None:
-        image, extent = background
-        ax.imshow(image, extent=extent, origin="lower", cmap="RdYlGn", alpha=0.6)
-    markers = "os^"
-    for k, selector in enumerate(selectors):
-        mine = [r for r in records if r.get("selector") == selector]
-        for ok, face in ((True, _colour(selector)), (False, "none")):
-            pts = [
-                _get(r, "touchdown", "position_m")
-                for r in mine
-                if bool(r.get("success")) == ok and _get(r, "touchdown", "position_m")
-            ]
-            if pts:
-                xy = np.array([p[:2] for p in pts], dtype=float)
-                ax.scatter(
-                    xy[:, 0],
-                    xy[:, 1],
-                    marker=markers[k % len(markers)],
-                    facecolors=face,
-                    edgecolors=_colour(selector),
-                    label=f"{selector} {'success' if ok else 'failure'}",
-                )
-    ax.plot([0], [0], "k+", markersize=14, label="ILS")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("Touchdown points" + (" over the truth safety map" if background else ""))
-    ax.legend(fontsize="small")
-    return _png_data_uri(fig)
+def _touchdown_xy(records) -> np.ndarray:
+    pts = [_get(r, "touchdown", "position_m") for r in records]
+    return np.array([p[:2] for p in pts if p], dtype=float).reshape(-1, 2)
 
 
-def _step_histograms(ax, series, bins) -> None:
-    """One outline histogram per selector: selectors flying the same runs overlap."""
-    for selector, vals in series:
-        if len(vals):
-            ax.hist(
-                vals,
-                bins=bins,
-                histtype="step",
-                linewidth=1.5,
-                label=str(selector),
-                color=_colour(selector),
+def _annotate_stacks(ax, xy: np.ndarray, cell_m: float, colour: str, dy_pt: float) -> None:
+    """Write ``N runs`` beside points that fall within ``cell_m`` of each other (a stack)."""
+    if not len(xy):
+        return
+    cells, first, counts = np.unique(
+        np.round(xy / cell_m), axis=0, return_index=True, return_counts=True
+    )
+    for i, n in zip(first, counts, strict=True):
+        if n > 1:
+            ax.annotate(
+                f"{n} runs",
+                tuple(xy[i]),
+                xytext=(9, dy_pt),
+                textcoords="offset points",
+                color=colour,
+                fontsize=_STYLE["legend.fontsize"],
+                fontweight="bold",
+                va="center",
+                zorder=6,
             )
 
 
-def _plot_histogram(records, selectors, path, xlabel, title) -> str | None:
-    series = [
-        (s, _values([r for r in records if r.get("selector") == s], *path)) for s in selectors
+def _plot_touchdowns(records, selectors) -> str | None:
+    """One panel per selector: successes, failures (red crosses) and the ILS."""
+    from matplotlib.lines import Line2D
+
+    panels = [
+        (s, [r for r in records if r.get("selector") == s])
+        for s in selectors
+        if len(_touchdown_xy([r for r in records if r.get("selector") == s]))
     ]
-    if not any(len(v) for _, v in series):
+    if not panels:
         return None
-    fig, ax = _figure(5.5, 3.5)
-    both = np.concatenate([v for _, v in series if len(v)])
-    bins = np.histogram_bin_edges(both, bins=min(30, max(5, len(both) // 3)))
-    _step_histograms(ax, series, bins)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("runs")
-    ax.set_title(title)
-    ax.legend()
+    every = np.vstack([_touchdown_xy(mine) for _, mine in panels] + [np.zeros((1, 2))])
+    low, high = every.min(axis=0), every.max(axis=0)
+    pad_m = 0.08 * max(float(np.max(high - low)), 1.0)
+    low, high = low - pad_m, high + pad_m
+    # Equal axes: the panels' height follows the data's aspect (titles, labels, legend
+    # take about 1.4 in).
+    width_in = _FULL_WIDTH_IN if len(panels) > 1 else _HALF_WIDTH_IN
+    panel_in = (width_in - 0.9) / len(panels)
+    aspect = (high[1] - low[1]) / (high[0] - low[0])
+    height_in = float(np.clip(panel_in * aspect, 1.5, 5.0)) + 1.4
+    fig, axes = _figure(width_in, height_in, 1, len(panels), sharex=True, sharey=True)
+    background = _safety_map(records)
+    for ax, (selector, mine) in zip(axes, panels, strict=True):
+        if background is not None:
+            image, extent = background
+            ax.imshow(image, extent=extent, origin="lower", cmap="RdYlGn", alpha=0.6)
+        ok = _touchdown_xy([r for r in mine if r.get("success")])
+        bad = _touchdown_xy([r for r in mine if not r.get("success")])
+        if len(ok):
+            ax.scatter(
+                ok[:, 0],
+                ok[:, 1],
+                s=50,
+                marker=_marker(selector),
+                facecolors=_colour(selector),
+                edgecolors="k",
+                linewidths=0.6,
+                alpha=0.6,
+                zorder=3,
+            )
+        if len(bad):
+            ax.scatter(
+                bad[:, 0],
+                bad[:, 1],
+                s=70,
+                marker="X",
+                facecolors=_FAILURE_COLOUR,
+                edgecolors="white",
+                linewidths=0.6,
+                zorder=4,
+            )
+        # Beneath the points: blind (ILS) landings sit on it.
+        ax.plot([0], [0], "+", color="k", markersize=24, markeredgewidth=1.2, zorder=2)
+        # Points closer than a marker's width are one dot: say how many.
+        cell_m = 0.02 * float(np.max(high - low))
+        _annotate_stacks(ax, ok, cell_m, "k", 7)
+        _annotate_stacks(ax, bad, cell_m, _FAILURE_COLOUR, -7)
+        ax.set_xlim(low[0], high[0])
+        ax.set_ylim(low[1], high[1])
+        ax.set_aspect("equal", adjustable="box")
+        n_ok = sum(bool(r.get("success")) for r in mine)
+        ax.set_title(f"{selector}: {n_ok} of {len(mine)} landed")
+        ax.set_xlabel("x (m)")
+    axes[0].set_ylabel("y (m)")
+    landed = [s for s, mine in panels if any(r.get("success") for r in mine)]
+    handles = [
+        Line2D([], [], linestyle="none", marker=_marker(s), markersize=8, color=_colour(s))
+        for s in landed
+    ]
+    labels = [f"{s} landed" for s in landed]
+    handles += [
+        Line2D([], [], linestyle="none", marker="X", markersize=9, color=_FAILURE_COLOUR),
+        Line2D([], [], linestyle="none", marker="+", markersize=14, color="k"),
+    ]
+    labels += ["failed", "ILS"]
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), frameon=False)
+    fig.suptitle(
+        "Touchdown points (W frame)" + (" over the truth safety map" if background else "")
+    )
     return _png_data_uri(fig)
 
 
-def _plot_success_against(records, selectors, key, xlabel) -> str | None:
-    xs_all = [r.get("dispersion", {}).get(key) for r in records]
+def _plot_histograms(series, bins, xlabel, unit, title, budget=None) -> str:
+    """Small multiples: one histogram per selector, on a shared x axis."""
+    fig, axes = _figure(_HALF_WIDTH_IN, 1.0 + 1.45 * len(series), len(series), 1, sharex=True)
+    for ax, (selector, vals) in zip(axes, series, strict=True):
+        colour = _colour(selector)
+        ax.hist(vals, bins=bins, histtype="stepfilled", color=colour, alpha=0.35)
+        ax.hist(vals, bins=bins, histtype="step", color=colour, linewidth=1.5)
+        if budget is not None:
+            ax.axvline(budget, color=_FAILURE_COLOUR, linestyle="--", linewidth=1.5)
+        ax.set_title(
+            f"{selector}: {len(vals)} runs, median {np.median(vals):.3g} {unit}",
+            loc="left",
+            fontsize=_STYLE["legend.fontsize"],
+        )
+        ax.set_ylabel("runs")
+        _integer_counts(ax)
+    if budget is not None:
+        axes[0].set_xlim(None, max(float(bins[-1]), budget) * 1.05)
+    axes[-1].set_xlabel(xlabel)
+    fig.suptitle(title)
+    return _png_data_uri(fig)
+
+
+def _plot_histogram(records, selectors, path, xlabel, unit, title) -> str | None:
+    series = _series(records, selectors, *path)
+    if not series:
+        return None
+    both = np.concatenate([v for _, v in series])
+    bins = np.histogram_bin_edges(both, bins=min(30, max(5, len(both) // 3)))
+    return _plot_histograms(series, bins, xlabel, unit, title)
+
+
+def _plot_success_against(records, selectors, key, what, unit) -> str | None:
+    xs_all = [(r.get("dispersion") or {}).get(key) for r in records]
     if not any(x is not None for x in xs_all):
         return None  # not dispersed
-    fig, ax = _figure(5.5, 3.5)
+    fig, (ax,) = _figure(_HALF_WIDTH_IN, 3.6)
     xs = np.array([x for x in xs_all if x is not None], dtype=float)
     edges = (
         np.linspace(xs.min(), xs.max(), 7)
@@ -193,7 +330,9 @@ def _plot_success_against(records, selectors, key, xlabel) -> str | None:
         else np.array([xs.min(), xs.min() + 1])
     )
     centres = 0.5 * (edges[:-1] + edges[1:])
-    for selector in selectors:
+    # Selectors share the bins: shift each a little sideways so none hides another.
+    dodge = 0.15 * (edges[1] - edges[0])
+    for k, selector in enumerate(selectors):
         mine = [
             r
             for r in records
@@ -207,48 +346,47 @@ def _plot_success_against(records, selectors, key, xlabel) -> str | None:
             n = int(np.sum(which == b))
             if n == 0:
                 continue
-            k = int(np.sum(ok[which == b]))
-            lo, hi = wilson_interval(k, n)
-            cs.append(centres[b])
-            rate.append(k / n)
-            low.append(max(0.0, k / n - lo))
-            high.append(max(0.0, hi - k / n))
+            successes = int(np.sum(ok[which == b]))
+            lo, hi = wilson_interval(successes, n)
+            cs.append(centres[b] + (k - (len(selectors) - 1) / 2) * dodge)
+            rate.append(successes / n)
+            low.append(max(0.0, successes / n - lo))
+            high.append(max(0.0, hi - successes / n))
         if cs:
             ax.errorbar(
                 cs,
                 rate,
                 yerr=[low, high],
-                marker="o",
+                marker=_marker(selector),
+                markersize=7,
                 capsize=3,
                 label=str(selector),
                 color=_colour(selector),
             )
     ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel(xlabel)
+    ax.set_xlabel(f"{what} ({unit})" if unit else what)
     ax.set_ylabel("success rate (95 % Wilson)")
-    ax.set_title(f"Success against {xlabel}")
-    ax.legend()
+    ax.set_title(f"Success against {what}")
+    ax.legend(loc="best", framealpha=0.8)
     return _png_data_uri(fig)
 
 
 def _plot_latency(records, selectors, budget_s: float) -> str | None:
-    series = [
-        (s, _values([r for r in records if r.get("selector") == s], "hda", "latency_s"))
-        for s in selectors
-    ]
-    if not any(len(v) for _, v in series):
+    # The ILS selector runs no HDA: its latency is no information (zeros or a fixed value).
+    series = _series(records, [s for s in selectors if s != "ils"], "hda", "latency_s")
+    if not series:
         return None
-    fig, ax = _figure(5.5, 3.5)
-    both = np.concatenate([v for _, v in series if len(v)])
+    both = np.concatenate([v for _, v in series])
     bins = np.histogram_bin_edges(np.append(both, budget_s), bins=20)
-    _step_histograms(ax, series, bins)
-    ax.axvline(budget_s, color="r", linestyle="--", label=f"budget {budget_s:g} s")
     over = int(np.sum(both > budget_s))
-    ax.set_xlabel("HDA latency (s)")
-    ax.set_ylabel("runs")
-    ax.set_title(f"HDA latency ({over} of {len(both)} over budget)")
-    ax.legend()
-    return _png_data_uri(fig)
+    return _plot_histograms(
+        series,
+        bins,
+        f"site-selection latency (s); budget {budget_s:g} s dashed",
+        "s",
+        f"HDA latency ({over} of {len(both)} runs over budget)",
+        budget=budget_s,
+    )
 
 
 # --------------------------------------------------------------------------- html
@@ -275,7 +413,7 @@ def _failure_table_html(table) -> str:
         + "</tr>"
     )
     rows = [
-        f"<tr><td>{html.escape(m)}</td>"
+        f'<tr><td><a href="#fm-{html.escape(m)}">{html.escape(m)}</a></td>'
         + "".join(f"<td>{r['failure_counts'].get(m, 0)}</td>" for r in table)
         + "</tr>"
         for m in modes
@@ -283,18 +421,76 @@ def _failure_table_html(table) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
-def _errors_html(records) -> str:
+def recording_of(record: dict, name: str, out_dir: Path) -> str | None:
+    """Run ``name``'s kept recording, relative to the campaign folder (None: none kept).
+
+    Records written before campaigns named their recording had one in every run's
+    folder; it is found there.
+    """
+    if "recording" in record:
+        return record["recording"]
+    legacy = f"runs/{name}/run.rrd"
+    return legacy if (out_dir / legacy).is_file() else None
+
+
+def _run_links(record: dict, names: dict[int, str], out_dir: Path) -> str:
+    name = names[record["index"]]
+    link = f'<a href="runs/{html.escape(name)}.json">{html.escape(name)}</a>'
+    rrd = recording_of(record, name, out_dir)
+    if rrd:
+        link += f' <a class="rrd" href="{html.escape(rrd)}" title="recording of {name}">rrd</a>'
+    return f"<span class=run>{link}</span>"
+
+
+def _failure_runs_html(records, selectors, names: dict[int, str], out_dir: Path) -> str:
+    """For each failure mode, its runs per selector, linked to their records and recordings."""
+    modes = sorted({m for r in records for m in r.get("failure_modes") or []})
+    if not modes:
+        return ""
+    parts = [
+        "<h3>Runs by failure mode</h3>",
+        "<p>Each run links to its record <code>runs/&lt;name&gt;.json</code>; "
+        "<b>rrd</b> is its recording (open with <code>lander replay</code>).</p>",
+    ]
+    for mode in modes:
+        mine = [r for r in records if mode in (r.get("failure_modes") or [])]
+        lines = []
+        for s in selectors:
+            runs = [r for r in mine if r.get("selector") == s]
+            if runs:
+                links = " ".join(_run_links(r, names, out_dir) for r in runs)
+                lines.append(f"<dd><b>{html.escape(str(s))}</b> ({len(runs)}): {links}</dd>")
+        parts.append(
+            f'<dl id="fm-{html.escape(mode)}"><dt>{html.escape(mode)} '
+            f"({len(mine)} run{'s' if len(mine) != 1 else ''})</dt>{''.join(lines)}</dl>"
+        )
+    return "".join(parts)
+
+
+def _errors_html(records, names: dict[int, str], out_dir: Path) -> str:
     errs = [r for r in records if r.get("error")]
     if not errs:
         return ""
     items = []
     for r in errs:
         last = r["error"].strip().splitlines()[-1] if r["error"].strip() else ""
-        items.append(
-            f"<li>run {r['run_index']} ({html.escape(str(r.get('selector')))}): "
-            f"<code>{html.escape(last)}</code></li>"
-        )
+        items.append(f"<li>{_run_links(r, names, out_dir)}: <code>{html.escape(last)}</code></li>")
     return f"<h2>Runs that raised ({len(errs)})</h2><ul>{''.join(items)}</ul>"
+
+
+_CSS = """
+body { font-family: sans-serif; font-size: 16px; margin: 2em; max-width: 1150px; }
+table { border-collapse: collapse; margin: 1em 0; }
+th, td { border: 1px solid #bbb; padding: 0.3em 0.8em; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+figure { display: inline-block; vertical-align: top; margin: 0.5em 0.4em; }
+img { max-width: 100%; height: auto; }
+dl { margin: 0.6em 0; }
+dt { font-weight: bold; }
+dd { margin: 0.2em 0 0.2em 1.5em; line-height: 1.6; }
+.run { white-space: nowrap; margin-right: 0.6em; }
+a.rrd { font-size: 0.85em; }
+"""
 
 
 def write_report(out_dir: str | Path) -> Path:
@@ -306,8 +502,10 @@ def write_report(out_dir: str | Path) -> Path:
     Raises:
         InputError: when ``out_dir`` holds no campaign.
     """
+    from matplotlib import rc_context
+
     from sim.atomic import atomic_write_bytes
-    from sim.montecarlo import load_campaign  # local: avoids an import cycle
+    from sim.montecarlo import load_campaign, run_name  # local: avoids an import cycle
 
     out_dir = Path(out_dir)
     meta, records = load_campaign(out_dir)
@@ -315,69 +513,77 @@ def write_report(out_dir: str | Path) -> Path:
     selectors = meta.get("selectors") or [(scenario.get("hda") or {}).get("selector", "ils")]
     budget_s = float((scenario.get("hda") or {}).get("budget_s", 10.0))
     table = success_table(records, selectors)
+    by_selector = meta.get("selectors") is not None
+    names = {
+        r["index"]: run_name(r.get("selector") if by_selector else None, r["run_index"])
+        for r in records
+    }
 
-    plots = [
-        ("Landing success", _plot_success(table)),
-        ("Failure modes", _plot_failures(table)),
-        ("Touchdown points", _plot_touchdowns(records, selectors)),
-        (
-            "Miss distance",
-            _plot_histogram(
-                records,
-                selectors,
-                ("site", "miss_distance_m"),
-                "miss distance to the selected site (m)",
+    with rc_context(_STYLE):
+        plots = [
+            ("Landing success", _plot_success(table)),
+            ("Failure modes", _plot_failures(table)),
+            ("Touchdown points", _plot_touchdowns(records, selectors)),
+            (
                 "Miss distance",
+                _plot_histogram(
+                    records,
+                    selectors,
+                    ("site", "miss_distance_m"),
+                    "miss distance to the selected site (m)",
+                    "m",
+                    "Miss distance",
+                ),
             ),
-        ),
-        (
-            "Propellant",
-            _plot_histogram(
-                records,
-                selectors,
-                ("guidance", "fuel_used_kg"),
-                "propellant used (kg)",
-                "Propellant used",
+            (
+                "Propellant",
+                _plot_histogram(
+                    records,
+                    selectors,
+                    ("guidance", "fuel_used_kg"),
+                    "propellant used (kg)",
+                    "kg",
+                    "Propellant used",
+                ),
             ),
-        ),
-        (
-            "Success against sun elevation",
-            _plot_success_against(records, selectors, "sun_elevation_deg", "sun elevation (deg)"),
-        ),
-        (
-            "Success against rock abundance",
-            _plot_success_against(records, selectors, "rock_abundance_k", "rock abundance k"),
-        ),
-        ("HDA latency", _plot_latency(records, selectors, budget_s)),
-    ]
-    figures = "".join(
-        f'<figure><img alt="{html.escape(title)}" src="{uri}"><figcaption>{html.escape(title)}</figcaption></figure>'
+            (
+                "Success against sun elevation",
+                _plot_success_against(
+                    records, selectors, "sun_elevation_deg", "sun elevation", "deg"
+                ),
+            ),
+            (
+                "Success against rock abundance",
+                _plot_success_against(
+                    records, selectors, "rock_abundance_k", "rock abundance k", ""
+                ),
+            ),
+            ("HDA latency", _plot_latency(records, selectors, budget_s)),
+        ]
+    figures = "\n".join(
+        f'<figure><img alt="{html.escape(title)}" src="{uri}"></figure>'
         for title, uri in plots
         if uri is not None
     )
     planned = meta["n_runs"] * len(selectors)
+    kept = sum(1 for r in records if recording_of(r, names[r["index"]], out_dir))
+    name = html.escape(str(meta.get("scenario_name")))
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
-<title>Campaign {html.escape(str(meta.get("scenario_name")))}</title>
-<style>
-body {{ font-family: sans-serif; margin: 2em; max-width: 1100px; }}
-table {{ border-collapse: collapse; margin: 1em 0; }}
-th, td {{ border: 1px solid #bbb; padding: 0.3em 0.8em; text-align: right; }}
-th:first-child, td:first-child {{ text-align: left; }}
-figure {{ display: inline-block; margin: 0.5em; }}
-img {{ max-width: 520px; }}
-</style></head><body>
-<h1>Campaign: {html.escape(str(meta.get("scenario_name")))}</h1>
+<title>Campaign {name}</title>
+<style>{_CSS}</style></head><body>
+<h1>Campaign: {name}</h1>
 <p>Scenario sha256 <code>{html.escape(str(meta.get("scenario_sha256")))}</code>,
 seed {meta.get("seed")}, {meta["n_runs"]} runs per selector,
-{len(records)} of {planned} records present.</p>
+{len(records)} of {planned} records present, {kept} recordings kept.</p>
 <h2>Landing success</h2>
 {_table_html(table)}
 <h2>Failure modes</h2>
 {_failure_table_html(table)}
+{_failure_runs_html(records, selectors, names, out_dir)}
 <h2>Plots</h2>
 {figures}
-{_errors_html(records)}
+{_errors_html(records, names, out_dir)}
 </body></html>
 """
     path = out_dir / "report.html"

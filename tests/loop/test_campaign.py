@@ -14,6 +14,7 @@ def test_six_run_benign_campaign(tmp_path, capsys):
     out = tmp_path / "mc"
     args = [
         "mc",
+        "run",
         "scenarios/benign.yaml",
         "-n",
         "6",
@@ -23,15 +24,22 @@ def test_six_run_benign_campaign(tmp_path, capsys):
         "2",
         "--out",
         str(out),
+        "--record",
+        "all",
         *LOW_RES,
     ]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "95 %" in printed or "Wilson" in printed
-    records = sorted(out.glob("runs/*.json"))
+    records = [json.loads(p.read_text()) for p in sorted(out.glob("runs/*.json"))]
     assert len(records) == 6
-    assert len(list(out.glob("runs/*/run.rrd"))) == 6  # every run recorded for replay
-    assert all("sim_error" not in json.loads(p.read_text())["failure_modes"] for p in records)
+    assert all("sim_error" not in r["failure_modes"] for r in records)
+    # --record all: every run keeps its recording, moved out of its attempt folder and
+    # named by its record (tests/sim has --record failures, the default).
+    kept = sorted(str(p.relative_to(out)) for p in out.glob("runs/*/run.rrd"))
+    assert kept == sorted(f"runs/{r['run_index']}/run.rrd" for r in records)
+    assert sorted(r["recording"] for r in records) == kept
+    assert not list((out / "runs").glob(".*"))  # no attempt folders left
     assert pq.read_table(out / "results.parquet").num_rows == 6
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 3
@@ -45,6 +53,7 @@ def test_oracle_beats_blind_landing_on_hazardous(tmp_path, capsys):
     out = tmp_path / "mc"
     args = [
         "mc",
+        "run",
         "scenarios/hazardous.yaml",
         "-n",
         "20",

@@ -1,8 +1,9 @@
 """Fake run functions for campaign tests (same signature as `sim.runner.run_one`).
 
 They return a deterministic summary computed from the (dispersed) spec and the run's
-seeds, with a DESIGN.md section 6 shape, so campaign code can be tested without the
-closed loop. Imported by worker processes as ``fake_runs:<name>``, so this folder must be
+seeds, with a DESIGN.md section 6 shape, and, like `sim.runner.run_one`, write a (tiny,
+fake) ``run.rrd`` into ``out_dir`` when given one, so campaign code can be tested
+without the closed loop. Imported by worker processes as ``fake_runs:<name>``, so this folder must be
 on ``sys.path`` (pytest puts it there; spawned workers inherit the parent's path).
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 from sim.seeding import run_streams
 
@@ -30,6 +32,9 @@ def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> 
         if success
         else (["hazard_under_footprint"] if u < 0.9 else ["tipped_over", "hard_landing"])
     )
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / "run.rrd").write_bytes(f"fake recording of run {run_index}".encode())
     x0, y0, _ = spec.approach.position_m
     latency_s = (
         spec.hda.latency_s if spec.hda.latency_s is not None else time.perf_counter() - start_s
@@ -82,3 +87,10 @@ def crashing_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None)
     if run_index == 1:
         os._exit(3)
     return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+def out_dir_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """`fast_run`, its summary naming the ``out_dir`` it was given."""
+    summary = fast_run(spec, run_index, out_dir, terrain_seed)
+    summary["out_dir"] = None if out_dir is None else str(out_dir)
+    return summary

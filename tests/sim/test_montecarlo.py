@@ -14,12 +14,19 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from sim.atomic import atomic_write_bytes
 from sim.errors import InputError
 from sim.montecarlo import (
+    Eta,
     bench_mc,
     comparable_record,
+    eta_s,
+    execute_run,
+    format_eta,
     format_summary,
     load_campaign,
+    package_version,
+    remove_stale_temps,
     run_campaign,
     sample_run,
     truth_of,
@@ -360,3 +367,186 @@ def test_bench_mc_reports_runs_per_minute(spec):
     assert local["runs_per_min"] > 0 and local["wall_s"] > 0
     dask = result["configs"]["dask-local-2"]
     assert "skipped" in dask or dask["runs_per_min"] > 0
+
+
+# --------------------------------------------------------------------------- progress
+def test_eta_from_the_mean_run_time_and_the_workers():
+    assert eta_s(5.0, 0, 10, 2) is None  # no run ended yet: no estimate
+    assert eta_s(5.0, 3, 0, 2) == 0.0
+    # One worker, 10 s per run: 4 runs left take 40 s.
+    assert eta_s(20.0, 2, 4, 1) == pytest.approx(40.0)
+    # Two workers: the first two runs flew side by side, 10 s each; 4 left on 2 workers.
+    assert eta_s(10.0, 1, 5, 2) == pytest.approx(25.0)
+    assert eta_s(10.0, 2, 4, 2) == pytest.approx(20.0)
+    assert eta_s(20.0, 4, 2, 2) == pytest.approx(10.0)
+    # The last run alone keeps one worker busy for a whole run.
+    assert eta_s(20.0, 4, 1, 2) == pytest.approx(10.0)
+
+
+def test_eta_is_steady_between_runs_and_counts_down():
+    eta = Eta(remaining=6, parallel=2, start_s=100.0)
+    assert eta.left_s(105.0) is None and format_eta(None) == "ETA --"
+    eta.run_ended(110.0)
+    eta.run_ended(110.0)
+    assert eta.left_s(110.0) == pytest.approx(20.0)
+    seen = [eta.left_s(110.0 + 0.5 * k) for k in range(30)]
+    assert all(v is not None for v in seen)
+    assert all(a >= b for a, b in zip(seen, seen[1:], strict=False))  # only down
+    assert seen[-1] == pytest.approx(5.5)
+    assert eta.left_s(1000.0) == 0.0
+    assert format_eta(3725.4) == "ETA 1:02:05"
+
+
+# --------------------------------------------------------------------------- recordings
+def _recordings(out: Path) -> list[str]:
+    return sorted(str(p.relative_to(out)) for p in out.glob("runs/*/*.rrd"))
+
+
+def test_record_failures_keeps_only_the_failed_runs_recordings(spec, tmp_path):
+    out = tmp_path / "mc"
+    result = run_campaign(spec, 8, 4, out, workers=0, run_fn="fake_runs:fast_run", progress=False)
+    failed = [r for r in result.records if not r["success"]]
+    assert failed and len(failed) < len(result.records)
+    assert _recordings(out) == sorted(f"runs/{r['run_index']}/run.rrd" for r in failed)
+    for r in result.records:
+        assert r["recording"] == (None if r["success"] else f"runs/{r['run_index']}/run.rrd")
+    assert not list((out / "runs").glob(".*"))  # no attempt folders left
+    page = (out / "report.html").read_text()
+    for r in failed:
+        assert f'href="runs/{r["run_index"]}/run.rrd"' in page
+        assert f'href="runs/{r["run_index"]}.json"' in page
+    assert "8 of 8 records present, " + str(len(failed)) + " recordings kept" in page
+    columns = pq.read_table(out / "results.parquet").to_pydict()
+    assert columns["recording"] == [r["recording"] for r in result.records]
+
+
+def test_record_all_keeps_every_recording_and_none_records_nothing(spec, tmp_path):
+    kwargs = {"workers": 0, "progress": False, "report": False}
+    every = run_campaign(
+        spec, 3, 4, tmp_path / "all", run_fn="fake_runs:fast_run", record="all", **kwargs
+    )
+    assert _recordings(tmp_path / "all") == [f"runs/{i}/run.rrd" for i in range(3)]
+    assert [r["recording"] for r in every.records] == [f"runs/{i}/run.rrd" for i in range(3)]
+    none = run_campaign(
+        spec, 3, 4, tmp_path / "none", run_fn="fake_runs:out_dir_run", record="none", **kwargs
+    )
+    assert [r["summary"]["out_dir"] for r in none.records] == [None] * 3
+    assert [r["recording"] for r in none.records] == [None] * 3
+    assert sorted(p.name for p in (tmp_path / "none" / "runs").iterdir()) == [
+        f"{i}.json" for i in range(3)
+    ]
+    with pytest.raises(InputError, match="--record"):
+        run_campaign(
+            spec, 3, 4, tmp_path / "bad", run_fn="fake_runs:fast_run", record="some", **kwargs
+        )
+    assert not (tmp_path / "bad").exists()
+
+
+def test_each_attempt_flies_into_its_own_folder(spec, tmp_path):
+    # Two campaigns resumed at once on one folder may fly the same run: their attempts
+    # must not share a file (a fixed run.rrd.partial did).
+    out = tmp_path / "mc"
+    result = run_campaign(
+        spec,
+        1,
+        0,
+        out,
+        workers=0,
+        run_fn="fake_runs:out_dir_run",
+        progress=False,
+        report=False,
+        record="all",
+    )
+    task = {
+        "record": {
+            k: v for k, v in result.records[0].items() if k in ("index", "run_index", "selector")
+        },
+        "run_spec": spec.model_dump(mode="json"),
+        "terrain_seed": None,
+        "run_fn": "fake_runs:out_dir_run",
+        "run_dir": str(out / "runs" / "0"),
+        "record_mode": "all",
+    }
+    given = [execute_run(task)["summary"]["out_dir"] for _ in range(2)]
+    given.append(result.records[0]["summary"]["out_dir"])
+    assert len(set(given)) == 3
+    for d in map(Path, given):
+        assert d.parent == out / "runs" and d.name.startswith(".0.") and d.name.endswith(".tmp")
+        assert not d.exists()  # became runs/0 (the last one kept) or was removed
+    assert (out / "runs" / "0" / "run.rrd").is_file()
+
+
+def test_stale_temporaries_are_removed_and_fresh_ones_kept(tmp_path):
+    stale_file, fresh_file = tmp_path / ".1.json.ab.tmp", tmp_path / ".2.json.cd.tmp"
+    stale_dir, fresh_dir = tmp_path / ".3.ef.tmp", tmp_path / ".4.gh.tmp"
+    for f in (stale_file, fresh_file):
+        f.write_text("x")
+    for d in (stale_dir, fresh_dir):
+        d.mkdir()
+        (d / "run.rrd.partial").write_text("x")
+    old_s = time.time() - 2 * 3600
+    for p in (stale_file, stale_dir, stale_dir / "run.rrd.partial"):
+        os.utime(p, (old_s, old_s))
+    remove_stale_temps(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [fresh_file.name, fresh_dir.name]
+
+
+# --------------------------------------------------------------------------- outputs
+def test_results_parquet_has_no_index_column_and_carries_its_metadata(spec, tmp_path):
+    out = tmp_path / "mc"
+    run_campaign(
+        spec,
+        3,
+        2,
+        out,
+        workers=0,
+        selectors=["ils", "hda"],
+        run_fn="fake_runs:fast_run",
+        progress=False,
+        report=False,
+    )
+    table = pq.read_table(out / "results.parquet")
+    names = table.column_names
+    assert "index" not in names and not any(n.startswith("__index") for n in names)
+    assert table.column("record_index").to_pylist() == [0, 3, 1, 4, 2, 5]
+    metadata = {k.decode(): v.decode() for k, v in table.schema.metadata.items()}
+    assert "pandas" not in metadata
+    assert metadata["scenario_sha256"] == spec.sha256()
+    assert metadata["scenario_name"] == "mc-test"
+    assert metadata["package_version"] == package_version() != "unknown"
+    units = json.loads(metadata["units"])
+    assert set(units) == set(names)
+    assert units["miss_distance_m"] == "m" and units["vertical_speed_mps"] == "m/s"
+    assert units["fuel_used_kg"] == "kg" and units["tilt_deg"] == "deg"
+    assert units["wall_s"] == "s" and units["disp_sun_elevation_deg"] == "deg"
+    assert units["success"] == "" and units["disp_rock_abundance_k"] == ""
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_outputs_get_the_usual_permissions(spec, tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        atomic_write_bytes(tmp_path / "one.bin", b"x")
+        out = tmp_path / "mc"
+        run_campaign(spec, 2, 0, out, workers=0, run_fn="fake_runs:fast_run", progress=False)
+    finally:
+        os.umask(old)
+    want = 0o666 & ~umask
+    files = [
+        tmp_path / "one.bin",
+        out / "campaign.json",
+        out / "results.parquet",
+        out / "report.html",
+    ]
+    files += list(out.glob("runs/*.json"))
+    assert {f.name: f.stat().st_mode & 0o777 for f in files} == {f.name: want for f in files}
+    assert not [p for p in tmp_path.rglob(".*")]  # no temporaries left
+
+
+def test_a_dispersion_impossible_at_sampling_writes_nothing(tmp_path):
+    bad = load_scenario(None, ["dispersions.sun_elevation_deg=[50.0, 120.0]"])
+    with pytest.raises(InputError, match="dispersions.sun_elevation_deg"):
+        run_campaign(
+            bad, 20, 0, tmp_path / "mc", workers=0, run_fn="fake_runs:fast_run", progress=False
+        )
+    assert not (tmp_path / "mc").exists()
