@@ -21,7 +21,10 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows ``(default: X)`` after each option's help, except where there is none to show."""
 
     def _get_help_string(self, action):
-        if action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS:
+            return action.help
+        if not action.option_strings or "%(default)" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
 
@@ -231,8 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `lander` console script."""
+    from sim.mc_cli import expand_shorthand  # `lander mc SCENARIO` = `lander mc run SCENARIO`
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(expand_shorthand(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.func(args) or 0)
     except InputError as e:
@@ -242,15 +247,19 @@ def main(argv: list[str] | None = None) -> int:
         print("lander: interrupted", file=sys.stderr)
         return 130
     except ImportError as e:
-        if "pip install" not in str(e):  # not an optional extra: a broken install
-            raise
-        print(f"lander: {e}", file=sys.stderr)  # an optional extra is not installed
-        return EXIT_INTERNAL
+        if "pip install" in str(e):  # an optional extra is not installed: say which
+            print(f"lander: {e}", file=sys.stderr)
+            return EXIT_INTERNAL
+        return _internal_error(e)
     except Exception as e:  # noqa: BLE001 - the boundary: report, never a raw traceback dump
-        print(f"lander: internal error: {type(e).__name__}: {e}", file=sys.stderr)
-        if _debug():
-            traceback.print_exc()
-        return EXIT_INTERNAL
+        return _internal_error(e)
+
+
+def _internal_error(e: BaseException) -> int:
+    print(f"lander: internal error: {type(e).__name__}: {e}", file=sys.stderr)
+    if _debug():
+        traceback.print_exception(e)
+    return EXIT_INTERNAL
 
 
 _SEED_HELP = "scenario seed (replaces the file's seed; default: the file's)"

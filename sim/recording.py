@@ -43,6 +43,8 @@ PLOTS = {
 _DEPTH_PER_M = 50  # depth stored as uint16 in 2 cm steps (to 1310 m; beyond: no data)
 _DEPTH_CLOUD_STRIDE_PX = 4  # every 4th pixel of a frame goes into the 3D point cloud
 _DETECTION_MIN_PX = 4  # smaller connected components are specks, not detections
+# Ranked sites: the selected one (rank 1) green, the others yellow.
+_SITE_COLORS = ((0, 255, 0), (255, 220, 0))
 _TERRAIN_MESH_POSTING_M = 1.0  # decimated for the 3D view
 _ROCK_LOG_MIN_D_M = 0.3
 _ROCK_LOG_MAX = 5000
@@ -223,7 +225,7 @@ class Recorder:
                 rr.Points3D(
                     [s["centre_m"] for s in ranked],
                     radii=[1.2] + [0.6] * (len(ranked) - 1),
-                    colors=[(0, 255, 0)] + [(0, 170, 255)] * (len(ranked) - 1),
+                    colors=[_SITE_COLORS[0]] + [_SITE_COLORS[1]] * (len(ranked) - 1),
                     labels=[_site_label(s) for s in ranked],
                     show_labels=True,
                 ),
@@ -259,7 +261,7 @@ class Recorder:
                 rr.Points2D(
                     uv,
                     radii=[9.0] + [6.0] * (len(uv) - 1),
-                    colors=[(0, 255, 0)] + [(0, 170, 255)] * (len(uv) - 1),
+                    colors=[_SITE_COLORS[0]] + [_SITE_COLORS[1]] * (len(uv) - 1),
                     labels=[f"#{s.rank} J={s.cost_J:.2f}" for s in r.sites],
                     show_labels=True,
                 ),

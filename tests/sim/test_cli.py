@@ -38,7 +38,7 @@ def test_every_option_has_help_and_shows_its_default():
             seen += 1
             name = " ".join(path) + " " + a.option_strings[-1]
             assert a.help, f"{name} has no help text"
-            if a.default not in (None, False, argparse.SUPPRESS):
+            if not (a.default is None or a.default is False or a.default == argparse.SUPPRESS):
                 assert f"(default: {a.default})" in text, f"{name}: default not shown"
     assert seen > 40  # every command's options were walked
 
@@ -49,6 +49,16 @@ def test_a_negative_seed_is_bad_input_with_one_line_and_nothing_written(tmp_path
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--seed" in err and "seed" in err, err
     assert not out.exists()
+
+
+def test_mc_shorthand_and_mc_run_refuse_a_negative_seed_alike(capsys):
+    for argv in (["mc", "scenarios/benign.yaml", "--seed", "-1"],
+                 ["mc", "run", "scenarios/benign.yaml", "--seed", "-1"]):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--seed" in err, err
 
 
 def test_an_empty_mujoco_gl_renders_as_if_unset(tmp_path):
