@@ -11,17 +11,25 @@ ROCK = 1
 CRATER = 2
 SHADOW = 3
 SLOPE = 4  # steep slope
+# Truth labels only: ground whose truth is unknown (a DEM's nodata, beyond the modelled
+# terrain). Never safe; no detector predicts it, and training and evaluation ignore it
+# (the "void" of segmentation benchmarks).
+UNKNOWN = 255
 
+# The classes a detector predicts (the network's outputs, in this order).
 NAMES = {SAFE: "safe", ROCK: "rock", CRATER: "crater", SHADOW: "shadow", SLOPE: "slope"}
 HAZARD_CLASSES = (ROCK, CRATER, SHADOW, SLOPE)
+# Every id a truth label image can hold.
+LABEL_NAMES = {**NAMES, UNKNOWN: "unknown"}
+NOT_SAFE = (*HAZARD_CLASSES, UNKNOWN)
 
 
-def hazard_mask(class_map: np.ndarray, classes=HAZARD_CLASSES) -> np.ndarray:
-    """Union of the hazard classes of a class map.
+def hazard_mask(class_map: np.ndarray, classes=NOT_SAFE) -> np.ndarray:
+    """Union of the hazard classes (and unknown ground) of a class map.
 
     Args:
         class_map: (H, W) uint8 class ids.
-        classes: the ids that count as hazards.
+        classes: the ids that count as hazards (default: every id but SAFE).
 
     Returns:
         (H, W) bool, True where the pixel is a hazard.

@@ -240,7 +240,7 @@ def generate(
                     "q_WB_wxyz": physics.q_WB.tolist(),
                     **var,
                     **vp,
-                    "label_ids": {v: k for k, v in L.NAMES.items()},
+                    "label_ids": {v: k for k, v in L.LABEL_NAMES.items()},
                     "class_pixels": np.bincount(label.ravel(), minlength=5).tolist(),
                     "rocks": rocks,
                     "craters": craters,

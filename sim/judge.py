@@ -2,7 +2,9 @@
 
 Failure modes (DESIGN.md section 5): `tipped_over`, `hard_landing`, `lateral_speed`,
 `hazard_under_footprint`, `slope_exceeded`, `missed_site`, `fuel_exhausted`,
-`guidance_failed`, `no_safe_site`, `timeout`, `sim_error`. A run can have several.
+`guidance_failed`, `no_safe_site`, `timeout`, `sim_error`, and `unknown_terrain`: the
+lander stands (or its site lies) where the world has no truth (beyond the fine terrain,
+or on a DEM's nodata), so nothing can say it is safe. A run can have several.
 """
 
 from __future__ import annotations
@@ -48,6 +50,23 @@ def footprint_radius_m(spec: ScenarioSpec) -> float:
     return spec.lander.leg_radius_m + 2.0 * spec.lander.footpad_radius_m
 
 
+def on_known_ground(terrain: Terrain, x: float, y: float, radius_m: float) -> bool:
+    """Whether a disc lies wholly where the terrain has truth: on the fine grid and on
+    no unknown (nodata) node."""
+    g = terrain.fine
+    if not (g.contains(x - radius_m, y - radius_m) and g.contains(x + radius_m, y + radius_m)):
+        return False
+    unknown = getattr(terrain, "unknown_fine", None)
+    if unknown is None or not unknown.any():
+        return True
+    p = g.posting_m
+    i0, j0 = g.nearest_index(x - radius_m, y - radius_m)
+    i1, j1 = g.nearest_index(x + radius_m, y + radius_m)
+    ii, jj = np.mgrid[int(i0) : int(i1) + 1, int(j0) : int(j1) + 1]
+    disc = (g.x0_m + jj * p - x) ** 2 + (g.y0_m + ii * p - y) ** 2 <= (radius_m + p) ** 2
+    return not bool(unknown[ii[disc], jj[disc]].any())
+
+
 def judge(
     spec: ScenarioSpec,
     terrain: Terrain,
@@ -78,6 +97,7 @@ def judge(
         truly_safe = bool(
             truth.slope_deg <= s.max_slope_deg
             and truth.max_hazard_height_m <= s.max_hazard_height_m
+            and on_known_ground(terrain, float(site_W[0]), float(site_W[1]), spec.hda.vfde_m / 2)
         )
     if touchdown is not None:
         x, y = float(touchdown.final_position_m[0]), float(touchdown.final_position_m[1])
@@ -96,6 +116,8 @@ def judge(
             modes.append("hazard_under_footprint")
         if slope > s.max_slope_deg:
             modes.append("slope_exceeded")
+        if not on_known_ground(terrain, x, y, footprint_radius_m(spec)):
+            modes.append("unknown_terrain")
         target = site_W if site_W is not None else np.zeros(3)
         miss = math.hypot(
             float(touchdown.position_m[0] - target[0]), float(touchdown.position_m[1] - target[1])

@@ -2,8 +2,11 @@
 
 Each pixel's rendered depth is back-projected to its world point, which is looked up in
 the terrain's truth rasters (craters, stamped rocks, shadows, slope); rock geoms come
-straight from the segmentation pass. Priority where classes overlap: rock, shadow,
-crater, steep slope, safe (a shadowed crater floor looks like a shadow).
+straight from the segmentation pass. Priority where classes overlap: unknown, rock,
+shadow, crater, steep slope, safe (a shadowed crater floor looks like a shadow).
+Pixels beyond the fine grid, and a DEM's nodata cells, are UNKNOWN: never safe.
+An imported DEM has no rock list: its rocks are the nodes that stand above the local
+surface by the rock label height (`protrusion_m`).
 
 A crater is labelled where it is a hazard at the scale of a landing site
 (`crater_is_hazard`): a crater up to one VFDE across whose relief reaches the 0.3 m
@@ -34,6 +37,26 @@ LABEL_MIN_CRATER_RELIEF_M = 0.3
 LABEL_CRATER_SITE_M = HdaConfig.vfde_m
 # Local slope is measured over this baseline (a footpad-to-footpad scale).
 SLOPE_BASELINE_M = 2.0
+# Geometric rock truth (imported DEMs, which come with no rock list): the local surface
+# under a rock is the grey opening of the top surface by a flat disc this wide, which
+# removes every bump narrower than the disc (the rock model's largest is 3 m) and keeps
+# planes as they are.
+GEOMETRIC_ROCK_WINDOW_M = 3.0
+
+
+def protrusion_m(surface_m: np.ndarray, posting_m: float,
+                 window_m: float = GEOMETRIC_ROCK_WINDOW_M) -> np.ndarray:  # fmt: skip
+    """Height of each node above the local surface (m, >= 0): ``surface_m`` minus its grey
+    opening by a flat disc ``window_m`` across.
+
+    A bump narrower than the disc (a boulder) stands out by its height; a plane, a slope
+    or anything wider than the disc stands out by nothing.
+    """
+    r = max(1, int(round(window_m / posting_m / 2.0)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    z = np.asarray(surface_m, np.float32)
+    opened = cv2.morphologyEx(z, cv2.MORPH_OPEN, disc, borderType=cv2.BORDER_REPLICATE)
+    return np.maximum(z - opened, 0.0).astype(np.float64)
 
 
 def crater_is_hazard(diameter_m, relief_m, site_m: float = LABEL_CRATER_SITE_M):
@@ -93,6 +116,12 @@ class TruthLabeller:
         if len(terrain.rocks):
             tall = np.concatenate([terrain.rock_h_m >= LABEL_MIN_ROCK_HEIGHT_M, [False]])
             raster[tall[terrain.rock_id]] = L.ROCK
+        if terrain.source == "dem":  # no rock list: rocks from the geometry itself
+            rock = protrusion_m(terrain.surface_m, grid.posting_m) >= LABEL_MIN_ROCK_HEIGHT_M
+            raster[rock] = L.ROCK
+        unknown = getattr(terrain, "unknown_fine", None)
+        if unknown is not None:
+            raster[unknown] = L.UNKNOWN  # a DEM's nodata: truth unknown, never safe
         self.raster = raster
         self.rock_is_tall = (
             terrain.rock_h_m >= LABEL_MIN_ROCK_HEIGHT_M if len(terrain.rocks) else np.zeros(0, bool)
@@ -117,7 +146,8 @@ class TruthLabeller:
         row = np.rint((p_W[..., 1] - grid.y0_m) / grid.posting_m).astype(np.int64)
         ny, nx = grid.z_m.shape
         inside = (row >= 0) & (row < ny) & (col >= 0) & (col < nx)
-        out = np.full(frame.depth_m.shape, L.SAFE, np.uint8)
+        # Beyond the fine grid (the coarse far field, the sky) there is no truth.
+        out = np.full(frame.depth_m.shape, L.UNKNOWN, np.uint8)
         out[inside] = self.raster[row[inside], col[inside]]
         # Rock geoms: exact, from the segmentation ids.
         if rock_geom_to_rock:

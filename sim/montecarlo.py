@@ -73,6 +73,7 @@ FAILURE_MODES = (
     "guidance_failed",
     "no_safe_site",
     "timeout",
+    "unknown_terrain",
     "sim_error",
 )
 # Seeds drawn for per-run terrains stay below 2**32 so they read well in tables.

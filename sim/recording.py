@@ -176,7 +176,7 @@ class Recorder:
             ),
             static=True,
         )
-        ctx = rr.AnnotationContext([(k, L.NAMES[k], LABEL_COLORS[k]) for k in L.NAMES])
+        ctx = rr.AnnotationContext([(k, n, LABEL_COLORS[k]) for k, n in L.LABEL_NAMES.items()])
         rec.log(f"{CAMERA}/labels", ctx, static=True)
         rec.log(HDA_DETECTIONS, ctx, static=True)
         rec.log(

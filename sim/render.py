@@ -25,6 +25,7 @@ LABEL_COLORS = {
     L.CRATER: (255, 200, 0),
     L.SHADOW: (40, 90, 255),
     L.SLOPE: (200, 0, 255),
+    L.UNKNOWN: (255, 255, 255),
 }
 
 
@@ -66,7 +67,7 @@ def render_first_frame(spec: ScenarioSpec, out_dir: Path) -> Path:
         "lander_r_W_m": physics.r_W.tolist(),
         "sun_elevation_deg": spec.lighting.sun_elevation_deg,
         "sun_azimuth_deg": spec.lighting.sun_azimuth_deg,
-        "label_ids": {v: k for k, v in L.NAMES.items()},
+        "label_ids": {v: k for k, v in L.LABEL_NAMES.items()},
         "camera_axes": "OpenCV: x right, y down, z optical axis; R_WC maps camera to W",
     }
     out_dir = Path(out_dir)

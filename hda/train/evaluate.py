@@ -111,21 +111,24 @@ class _Acc:
         self.times = []
 
     def add(self, pred, truth, meta):
+        # Unknown ground (hda.labels.UNKNOWN: a DEM's nodata, beyond the modelled terrain)
+        # is void, as in segmentation benchmarks: no metric counts a prediction there.
+        valid = truth != L.UNKNOWN
         self.conf += np.bincount(
-            truth.astype(np.int64).ravel() * N + pred.ravel(), minlength=N * N
+            truth[valid].astype(np.int64) * N + pred[valid], minlength=N * N
         ).reshape(N, N)
-        pred_safe = pred == L.SAFE
+        pred_safe = (pred == L.SAFE) & valid
         # Distance of each predicted-safe pixel to the nearest predicted hazard pixel.
         to_hazard = cv2.distanceTransform(pred_safe.astype(np.uint8), cv2.DIST_L2, 5)
         self.false_safe_near += int(
             ((truth != L.SAFE) & pred_safe & (to_hazard <= BOUNDARY_PX)).sum()
         )
         truth_safe = truth == L.SAFE
-        hazard = (~truth_safe).astype(np.uint8)
+        hazard = (~truth_safe & valid).astype(np.uint8)
         outline = (hazard > 0) & (cv2.dilate(truth_safe.astype(np.uint8), _SQUARE) > 0)
         self.false_safe_outline += int((outline & pred_safe).sum())
         n_safe = int(truth_safe.sum())
-        self.oracle_outline[0] += int((cv2.erode(hazard, _CROSS) == 0).sum())
+        self.oracle_outline[0] += int(((cv2.erode(hazard, _CROSS) == 0) & valid).sum())
         self.oracle_outline[1] += n_safe
         _, comp, stats, _ = cv2.connectedComponentsWithStats(hazard, connectivity=8)
         small = stats[:, cv2.CC_STAT_AREA] < SMALL_REGION_PX

@@ -160,9 +160,13 @@ def make_loss(torch, weights, safe_w=1.0, hazard_w=3.0, gamma=2.0):
         # Logits are at stride 2: downsample the target by nearest (take every 2nd pixel).
         s = target.shape[-1] // logits.shape[-1]
         t = target[:, s // 2 :: s, s // 2 :: s] if s > 1 else target
-        ce = F.cross_entropy(logits, t, weight=w)
-        p = logits.softmax(1)
-        oh = F.one_hot(t, N_CLASSES).permute(0, 3, 1, 2).float()
+        # Unknown ground (hda.labels.UNKNOWN) is void: it weighs in no term.
+        valid = t != L.UNKNOWN
+        ce = F.cross_entropy(logits, t, weight=w, ignore_index=L.UNKNOWN)
+        t = t.masked_fill(~valid, L.SAFE)
+        v = valid[:, None].float()
+        p = logits.softmax(1) * v
+        oh = F.one_hot(t, N_CLASSES).permute(0, 3, 1, 2).float() * v
         inter = (p * oh).sum((0, 2, 3))
         den = p.sum((0, 2, 3)) + oh.sum((0, 2, 3))
         dice = 1 - (2 * inter + 1) / (den + 1)
@@ -173,9 +177,9 @@ def make_loss(torch, weights, safe_w=1.0, hazard_w=3.0, gamma=2.0):
             log_ph = torch.logsumexp(logits[:, 1:], 1) - lse
             haz = (t != L.SAFE).float()
             ps = log_ps.exp()
-            wpx = haz * hazard_w + (1 - haz)
+            wpx = (haz * hazard_w + (1 - haz)) * v[:, 0]
             bce = -(haz * hazard_w * ps**gamma * log_ph + (1 - haz) * (1 - ps) ** gamma * log_ps)
-            loss = loss + safe_w * bce.sum() / wpx.sum()
+            loss = loss + safe_w * (bce * v[:, 0]).sum() / wpx.sum().clamp(min=1.0)
         return loss
 
     return loss_fn

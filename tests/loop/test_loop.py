@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from sim import runner
@@ -23,10 +24,43 @@ def test_benign_blind_landing_succeeds(benign_recorded):
 def test_recording_holds_the_contracted_entities(benign_recorded):
     s, out = benign_recorded
     rrd = out / "run.rrd"
-    assert rrd.is_file() and not (out / "run.rrd.partial").exists()
+    assert rrd.is_file() and not list(out.glob("*.partial"))
     assert check_recording(rrd) == []
     assert pinhole_resolution(rrd) == (320, 240)
     assert json.loads((out / "summary.json").read_text())["success"] == s["success"]
+
+
+def _points(rrd, entity: str) -> list:
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(str(rrd)).stream().filter(content=entity):
+        rb = chunk.to_record_batch()
+        for name in rb.schema.names:
+            if name.endswith(":positions") or name.endswith(":vertex_positions"):
+                out += [np.array(v, float) for v in rb.column(name).to_pylist() if v]
+    return out
+
+
+def test_recorded_depth_cloud_lies_on_the_terrain_where_it_was_taken(benign_recorded):
+    """Each shot's depth cloud is fixed in W (not riding on the lander): on the terrain mesh."""
+    _, out = benign_recorded
+    rrd = out / "run.rrd"
+    clouds = _points(rrd, "/world/depth/points")
+    mesh = _points(rrd, "/world/terrain")[0]  # the static terrain mesh, 1 m posting
+    assert len(clouds) >= 2
+    # The terrain's heights on its regular grid, looked up at each cloud point.
+    xs, ys = np.unique(mesh[:, 0]), np.unique(mesh[:, 1])
+    z = mesh[:, 2].reshape(len(ys), len(xs))
+    for cloud in clouds:
+        inside = (cloud[:, 0] > xs[0]) & (cloud[:, 0] < xs[-1])
+        inside &= (cloud[:, 1] > ys[0]) & (cloud[:, 1] < ys[-1])
+        p = cloud[inside]
+        assert len(p) > 0.5 * len(cloud)  # the camera looks at the fine terrain
+        j = np.clip(np.searchsorted(xs, p[:, 0]), 1, len(xs) - 1)
+        i = np.clip(np.searchsorted(ys, p[:, 1]), 1, len(ys) - 1)
+        dz = p[:, 2] - 0.25 * (z[i, j] + z[i - 1, j] + z[i, j - 1] + z[i - 1, j - 1])
+        assert np.median(np.abs(dz)) < 0.3, np.median(np.abs(dz))
 
 
 def test_same_seed_same_summary_different_seed_differs(benign_recorded):
