@@ -202,28 +202,45 @@ class HazardZone(_Spec):
 
 
 class DemSpec(_Spec):
-    """An imported DEM: GeoTIFF (posting read from its tags unless given) or .npy.
+    """An imported DEM: any raster GDAL reads (GeoTIFF of any compression, PDS3 IMG, PDS4,
+    ISIS2/3 cube, VICAR, ...) or a .npy array (`sim.dem`).
 
-    The file is read as an image: row 0 is its north edge (+y in W), columns run along
-    +x. The heights (metres) are shifted so that the surface at the ILS pixel is z = 0.
+    A georeferenced raster needs a projected CRS in metres, north up with square pixels;
+    its posting and map coordinates come from its transform, its GDAL scale and offset
+    are applied (height = raw * scale + offset) and its nodata cells are holes. A raster
+    without a CRS and a .npy are plain images whose posting is posting_m. Row 0 is the
+    north edge (+y in W), columns run along +x (east); the heights (metres) are shifted
+    so that the surface at the ILS is z = 0. The DEM must cover the fine heightfield
+    (fine_extent_m) around the ILS; beyond its edge the coarse field repeats the edge
+    heights. Holes are filled from the nearest valid cell for rendering and physics and
+    marked unknown on the fine grid (Terrain.unknown_fine).
     """
 
     path: str = Field(
         title="DEM file",
-        description="GeoTIFF (.tif, .tiff) or .npy of elevations in metres; a relative path "
-        "is relative to the scenario file's folder.",
+        description="A raster GDAL reads (GeoTIFF/COG, PDS3 .img/.lbl, PDS4 .xml, ISIS .cub, "
+        "VICAR, ENVI, EHdr, AAIGrid, HFA) or a .npy, of heights in metres after the file's "
+        "scale and offset; a relative path is relative to the scenario file's folder.",
     )
     posting_m: PosFloat | None = Field(
         None,
         title="DEM posting",
-        description="Metres per pixel; required for .npy; null for a GeoTIFF reads its "
-        "ModelPixelScaleTag (a value overrides the tag).",
+        description="Metres per pixel; required for a .npy and for a raster without a CRS; "
+        "for a georeferenced raster null (its transform gives it) or equal to its posting.",
     )
     ils_pixel: tuple[int, int] | None = Field(
         None,
         title="ILS pixel",
-        description="(row, col) of the ILS in the file, row 0 at the top (north) edge; it "
-        "becomes W's origin; null = the centre pixel (rows // 2, cols // 2).",
+        description="(row, col) of the ILS pixel in the file, row 0 at the top (north) edge; "
+        "its centre becomes W's origin. At most one of ils_pixel and ils_map_m; both null = "
+        "the centre pixel (rows // 2, cols // 2).",
+    )
+    ils_map_m: tuple[float, float] | None = Field(
+        None,
+        title="ILS map position",
+        description="(easting, northing) of the ILS in the raster's projected CRS, m; it "
+        "becomes W's origin. Georeferenced rasters only; at most one of ils_pixel and "
+        "ils_map_m.",
     )
     add_rocks: bool = Field(
         True,
@@ -231,6 +248,12 @@ class DemSpec(_Spec):
         description="Add procedural rocks (terrain.rocks, and a zone's abundance) on the "
         "DEM's fine heightfield.",
     )
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.ils_pixel is not None and self.ils_map_m is not None:
+            raise ValueError("give ils_pixel or ils_map_m, not both")
+        return self
 
 
 class TerrainSpec(_Spec):
@@ -1218,12 +1241,12 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
     """Check that the files a scenario names exist and are what they claim to be."""
     if spec.terrain.source != "dem" or spec.terrain.dem is None:
         return
-    from sim.dem import read_dem_header  # local: only DEM scenarios need it
+    from sim.dem import check_dem  # local: only DEM scenarios need it
 
     key = ("terrain", "dem", "path")
     line = (lines or {}).get(key)
     try:
-        read_dem_header(Path(spec.terrain.dem.path), spec.terrain.dem.posting_m)
+        check_dem(spec.terrain)
     except (OSError, ValueError) as e:
         raise InputError(file, ".".join(key), str(e), line) from None
 

@@ -73,6 +73,7 @@ _EJECTA_OUTER_RADII = 2.0
 _COARSE_MIN_CRATER_POSTINGS = 2.0  # smaller craters are below the coarse grid's resolution
 _ROCK_TABLE_POINTS = 4097
 _SAFETY_TILE_CELLS = 3  # safety map: max/min over 3 x 3 tiles, plane at the tile centre
+_UNKNOWN_MIN_WEIGHT = 0.01  # a fine node is unknown when DEM holes weigh this much in it
 _SNAP = 1e-9  # fractional indices this close to a node are that node (exact node values)
 
 
@@ -316,6 +317,11 @@ class Terrain:
         crater_xy_m, crater_d_m, crater_depth_m, crater_rim_m, crater_fresh: crater
             arrays; placed craters first.
         source: "procedural" or "dem".
+        unknown_fine: bool, the fine grid's shape and orientation (like ``fine.z_m``:
+            row i at y = fine.y0_m + i * posting, column j at x = fine.x0_m + j * posting):
+            True where an imported DEM had no data (its height there is a nearest-valid
+            fill, not a measurement; `sim.dem`); all False for procedural terrain and
+            when not given.
     """
 
     fine: Grid
@@ -337,6 +343,12 @@ class Terrain:
     crater_fresh: np.ndarray
     source: str = "procedural"
     info: dict = field(default_factory=dict)
+    unknown_fine: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.unknown_fine is None:
+            self.unknown_fine = np.zeros(self.fine.z_m.shape, bool)
+            self.unknown_fine.setflags(write=False)
 
     @cached_property
     def rocks(self) -> RecordView:
@@ -940,22 +952,36 @@ def _low_pass_into_coarse(
     return out
 
 
-def _dem_surfaces(spec: TerrainSpec, fine: Grid, coarse: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """Fine (bicubic) and coarse (low-passed, bilinear) samples of the DEM around the ILS."""
-    from sim.dem import load_dem_window  # local: only DEM scenarios need it
+def _dem_surfaces(
+    spec: TerrainSpec, fine: Grid, coarse: Grid
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """Fine (bicubic) and coarse (low-passed, bilinear) samples of the DEM around the ILS,
+    the fine grid's unknown mask and the DEM's info entries.
 
-    half_m = max(abs(coarse.x0_m), abs(coarse.y0_m)) * 1.01
-    z_img, p_dem, (r_ils, c_ils) = load_dem_window(spec.dem, half_m)
-    z_dem = z_img[::-1]  # image row 0 is north (+y); grid row 0 is -y
-    r_ils = z_dem.shape[0] - 1 - r_ils
+    A fine node is unknown where no-data pixels carry at least `_UNKNOWN_MIN_WEIGHT` of
+    its value: the DEM's no-data mask resampled bilinearly (after the same anti-alias
+    filter as the heights), so a node is unknown when any of the (up to) 4 DEM pixels
+    around it is a hole. The DEM must cover the fine grid (`sim.dem.load_dem_window`);
+    coarse nodes beyond the DEM take its edge heights.
+    """
+    from sim.dem import load_dem_window, terrain_dem_window  # local: DEM scenarios only
 
-    def sample(g: Grid, order: int) -> np.ndarray:
-        src = z_dem
+    half_m, need_half_m = terrain_dem_window(spec)
+    dem = load_dem_window(spec.dem, half_m, need_half_m)
+    z_dem = dem.z_m[::-1]  # image row 0 is north (+y); grid row 0 is -y
+    unknown_dem = dem.unknown[::-1].astype(np.float64)
+    p_dem = dem.posting_m
+    r_ils = z_dem.shape[0] - 1 - dem.ils_rc[0]
+    c_ils = dem.ils_rc[1]
+
+    def coords(g: Grid):
+        return r_ils + g.y_m / p_dem, c_ils + g.x_m / p_dem
+
+    def sample(src: np.ndarray, g: Grid, order: int) -> np.ndarray:
         sigma_px = 0.5 * g.posting_m / p_dem
         if sigma_px > 0.75:  # anti-alias before going to a coarser posting
             src = ndimage.gaussian_filter(src, sigma_px, mode="nearest")
-        rows = r_ils + g.y_m / p_dem
-        cols = c_ils + g.x_m / p_dem
+        rows, cols = coords(g)
         # Cut the window the grid needs so that the spline prefilter stays small.
         r0 = max(0, int(math.floor(rows.min())) - 4)
         r1 = min(src.shape[0], int(math.ceil(rows.max())) + 5)
@@ -964,7 +990,18 @@ def _dem_surfaces(spec: TerrainSpec, fine: Grid, coarse: Grid) -> tuple[np.ndarr
         rr, cc = np.meshgrid(rows - r0, cols - c0, indexing="ij")
         return ndimage.map_coordinates(src[r0:r1, c0:c1], [rr, cc], order=order, mode="nearest")
 
-    return sample(fine, 3), sample(coarse, 1)
+    unknown = sample(unknown_dem, fine, 1) >= _UNKNOWN_MIN_WEIGHT
+    rows, cols = coords(coarse)
+    # Coarse nodes outside the DEM's area (the window is cut only at the DEM's edge).
+    beyond_r = (rows < -0.5) | (rows > z_dem.shape[0] - 0.5)
+    beyond_c = (cols < -0.5) | (cols > z_dem.shape[1] - 0.5)
+    padded = (beyond_r[:, None] | beyond_c[None, :]).mean()
+    info = {
+        "dem_posting_m": float(p_dem),
+        "dem_unknown_fine_fraction": float(unknown.mean()),
+        "dem_padded_coarse_fraction": float(padded),
+    }
+    return sample(z_dem, fine, 3), sample(z_dem, coarse, 1), unknown, info
 
 
 def build_terrain(spec: TerrainSpec, rng: np.random.Generator) -> Terrain:
@@ -985,8 +1022,9 @@ def build_terrain(spec: TerrainSpec, rng: np.random.Generator) -> Terrain:
     procedural = spec.source == "procedural"
     if procedural:
         z_fine, z_coarse = _fractal_relief(spec, rng, fine, coarse)
+        unknown_fine, dem_info = np.zeros(z_fine.shape, bool), {}
     else:
-        z_fine, z_coarse = _dem_surfaces(spec, fine, coarse)
+        z_fine, z_coarse, unknown_fine, dem_info = _dem_surfaces(spec, fine, coarse)
     half_m = max(abs(coarse.x0_m), abs(coarse.y0_m))
     cr = _make_craters(spec, rng, half_m)
     crater_id = np.full(z_fine.shape, -1, np.int32)
@@ -1026,7 +1064,7 @@ def build_terrain(spec: TerrainSpec, rng: np.random.Generator) -> Terrain:
     rock_xy = np.column_stack([rocks.x, rocks.y])
     crater_xy = np.column_stack([cr.x, cr.y])
     out = [*arrays, rock_id, rock_xy, z_base - shift, rocks.d, rocks.h, is_geom]
-    out += [crater_xy, cr.d, cr.depth, cr.rim, cr.fresh]
+    out += [crater_xy, cr.d, cr.depth, cr.rim, cr.fresh, unknown_fine]
     for a in out:
         a.setflags(write=False)  # truth is read-only
     return Terrain(
@@ -1053,5 +1091,7 @@ def build_terrain(spec: TerrainSpec, rng: np.random.Generator) -> Terrain:
             "n_geom_rocks": int(is_geom.sum()),
             "n_craters": int(cr.d.size),
             "shift_m": float(shift),
+            **dem_info,
         },
+        unknown_fine=unknown_fine,
     )

@@ -222,7 +222,7 @@ def test_updated_validates_and_matches_an_override():
 
 
 def test_relative_dem_path_is_relative_to_the_scenario_folder(tmp_path):
-    np.save(tmp_path / "dem.npy", np.zeros((16, 16)))
+    np.save(tmp_path / "dem.npy", np.zeros((128, 128)))  # 256 m: covers the 240 m fine grid
     (tmp_path / "dem.yaml").write_text(
         "terrain:\n  source: dem\n  dem:\n    path: dem.npy\n    posting_m: 2.0\n"
     )
