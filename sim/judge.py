@@ -56,8 +56,8 @@ def on_known_ground(terrain: Terrain, x: float, y: float, radius_m: float) -> bo
     g = terrain.fine
     if not (g.contains(x - radius_m, y - radius_m) and g.contains(x + radius_m, y + radius_m)):
         return False
-    unknown = getattr(terrain, "unknown_fine", None)
-    if unknown is None or not unknown.any():
+    unknown = terrain.unknown_fine
+    if not unknown.any():
         return True
     p = g.posting_m
     i0, j0 = g.nearest_index(x - radius_m, y - radius_m)

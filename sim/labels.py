@@ -119,9 +119,7 @@ class TruthLabeller:
         if terrain.source == "dem":  # no rock list: rocks from the geometry itself
             rock = protrusion_m(terrain.surface_m, grid.posting_m) >= LABEL_MIN_ROCK_HEIGHT_M
             raster[rock] = L.ROCK
-        unknown = getattr(terrain, "unknown_fine", None)
-        if unknown is not None:
-            raster[unknown] = L.UNKNOWN  # a DEM's nodata: truth unknown, never safe
+        raster[terrain.unknown_fine] = L.UNKNOWN  # a DEM's nodata: no truth, never safe
         self.raster = raster
         self.rock_is_tall = (
             terrain.rock_h_m >= LABEL_MIN_ROCK_HEIGHT_M if len(terrain.rocks) else np.zeros(0, bool)

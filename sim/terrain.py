@@ -471,6 +471,7 @@ class Terrain:
 
         Per centre: a least-squares plane over the disc of diameter ``vfde_m`` from moment
         filters (the disc is symmetric, so the fit decouples into three correlations);
+        no node of a DEM's nodata (`unknown_fine`) in the disc;
         the max and min of the surface relative to that plane, over 3 x 3-node tiles
         inside the disc (plane taken at each tile's centre) and single nodes along its
         edge; and the tallest rock touching the disc. The tiles make the hazard height
@@ -538,6 +539,12 @@ class Terrain:
         hazard = np.maximum(relief, rk)
         slope_deg = np.degrees(np.arctan(np.hypot(a, b)))
         safe = (slope_deg <= max_slope_deg) & (hazard <= max_relief_m)
+        if self.unknown_fine.any():  # a footprint on a DEM's nodata is never safe
+            n_unknown = cv2.filter2D(
+                self.unknown_fine.astype(np.float64), cv2.CV_64F, k_sum,
+                borderType=cv2.BORDER_CONSTANT,
+            )  # fmt: skip
+            safe &= n_unknown[rows, cols] < 0.5
         return SafetyMap(
             safe=safe,
             slope_deg=slope_deg,

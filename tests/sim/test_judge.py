@@ -39,3 +39,21 @@ def test_nodata_under_the_footprint_is_unknown_ground():
     assert not on_known_ground(terrain, 5.5, 5.0, 1.0)
     assert on_known_ground(terrain, 9.0, 5.0, 1.0)
     assert "unknown_terrain" in _verdict(spec, terrain, 6.0, 5.0).failure_modes
+
+
+def test_the_oracles_safety_map_never_holds_a_site_on_nodata():
+    spec = small_spec()
+    terrain = build_terrain(spec.terrain, np.random.default_rng(0))
+    before = terrain.safety_map(vfde_m=10.0)
+    assert before.safe.all()  # flat and clear
+    g = terrain.fine
+    unknown = np.zeros(g.z_m.shape, bool)
+    i, j = g.nearest_index(0.0, 0.0)
+    unknown[i, j] = True
+    terrain.unknown_fine = unknown
+    after = terrain.safety_map(vfde_m=10.0)
+    xs = after.x0_m + np.arange(after.safe.shape[1]) * after.spacing_m
+    ys = after.y0_m + np.arange(after.safe.shape[0]) * after.spacing_m
+    near = np.hypot(*np.meshgrid(xs, ys)) <= 5.0 - 1e-6  # discs that hold the node
+    assert not after.safe[near].any()
+    assert after.safe[np.hypot(*np.meshgrid(xs, ys)) > 5.0 + g.posting_m].all()
