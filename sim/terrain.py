@@ -4,9 +4,9 @@ The surface is built in W (origin at the ILS on the surface, z up, x along the a
 track) on two nested square grids centred on the ILS, both with an odd number of nodes so
 that the ILS is a node:
 
-- **fine**: ``fine_extent_m`` at ``fine_posting_m`` (default 256 m at 0.2 m, 1281 x 1281):
+- **fine**: ``fine_extent_m`` at ``fine_posting_m`` (default 240 m at 0.25 m, 961 x 961):
   fractal relief + craters + the small ("stamped") rocks; this is the fine MuJoCo hfield.
-- **coarse**: ``extent_m`` at ``coarse_posting_m`` (default 1200 m at 2 m, 601 x 601):
+- **coarse**: ``extent_m`` at ``coarse_posting_m`` (default 1200 m at 4 m, 301 x 301):
   the same surface low-passed. Inside the fine region it *is* a Gaussian low-pass of the
   fine bare surface (blended over a border band), so the two agree to the coarse
   posting's resolution.
