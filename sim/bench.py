@@ -62,6 +62,24 @@ def bench_render(args) -> int:
         print(
             f"    frame RGB {rgb * 1000:.0f} ms (target <= {target} s {_ok(rgb, target)}), RGB+depth+seg {full * 1000:.0f} ms"
         )
+    # Cast shadows (sim.shadows; part of the world build and of the truth labels) at the
+    # scenario's sun and at a low oblique sun, the costly case (the march's length grows
+    # as 1 / tan(elevation); a sun along the grid's axes is cheaper). Their accuracy:
+    # python -m sim.shadows --validate.
+    light = built.spec.lighting
+    cost = []
+    for elev, az in ((light.sun_elevation_deg, light.sun_azimuth_deg), (5.0, 37.0)):
+        runs = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            built.terrain.shadow_mask(elev, az)
+            runs.append(time.perf_counter() - t0)
+        cost.append(statistics.median(runs))
+    print(
+        f"  cast shadows on the fine hfield {fine[1]}x{fine[0]}: {cost[0]:.2f} s at the "
+        f"scenario's sun ({light.sun_elevation_deg:g} deg up, azimuth "
+        f"{light.sun_azimuth_deg:g} deg), {cost[1]:.2f} s at 5 deg up, azimuth 37 deg"
+    )
     return 0
 
 
