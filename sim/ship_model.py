@@ -37,7 +37,12 @@ from pathlib import Path
 from hda.network import DEFAULT_MODEL
 from hda.train.train import SAFE_BIASES, set_metadata, site_f_beta
 
-EVAL_SEED = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
+# The fixed evaluation set of the shipped-model test: EVAL_VIEWS views of each of these
+# terrains (last digit 9: test-split seeds, far from the training seeds, 1000+). 90019 has
+# a low sun (shadows, rocks); its views hold no truly clear VFDE site once the ground
+# beyond the fine terrain is UNKNOWN (its clear sites were all on the coarse field, which
+# has no hazards). 90029 (high sun) holds 27k to 32k clear-site pixels a view.
+EVAL_SEEDS = (90019, 90029)
 EVAL_VIEWS = 3
 POLICY_KEYS = (
     "iou",
@@ -87,7 +92,7 @@ def quality_floors(net: dict, classical: dict) -> dict:
 
     return {
         "measured_on": (
-            f"terrain seed {EVAL_SEED}, {EVAL_VIEWS} views "
+            f"terrain seeds {', '.join(map(str, EVAL_SEEDS))}, {EVAL_VIEWS} views each "
             "(tests/hda/test_network.py::test_shipped_model_quality)"
         ),
         "safe_precision": round(net["safe_precision"] - 0.005, 4),
@@ -163,26 +168,7 @@ def ship(
         }
         log("input policy measured")
 
-    from sim.dataset import generate  # the simulator renders the fixed evaluation set
-
-    with tempfile.TemporaryDirectory() as tmp:
-        generate(
-            Path(tmp) / "eval",
-            EVAL_VIEWS,
-            views_per_world=EVAL_VIEWS,
-            base_seed=EVAL_SEED,
-            log=lambda *a: None,
-        )
-        res = evaluate_detectors(
-            list(load_items(Path(tmp) / "eval", "test")),
-            {
-                "network": NetworkDetector(model, intra_op_threads=threads),
-                "classical": ClassicalDetector(),
-            },
-        )
-    floors = quality_floors(res["network"], res["classical"])
-    (dest / "quality_floors.json").write_text(json.dumps(floors, indent=1))
-    log(f"quality floors written ({floors['measured_on']})")
+    floors = write_quality_floors(model, dest, threads, log)
 
     if latency:
         record["latency"] = {
@@ -205,10 +191,52 @@ def ship(
     return {"training": record, "metrics": metrics, "floors": floors}
 
 
+def evaluation_set(folder: Path) -> list:
+    """Render the fixed evaluation set into ``folder``; its items (image, labels, meta)."""
+    from hda.train.evaluate import load_items
+    from sim.dataset import generate
+
+    items = []
+    for seed in EVAL_SEEDS:
+        d = Path(folder) / f"eval{seed}"
+        generate(d, EVAL_VIEWS, views_per_world=EVAL_VIEWS, base_seed=seed, log=lambda *a: None)
+        items += list(load_items(d, "test"))
+    return items
+
+
+def write_quality_floors(model: Path, dest: Path, threads: int = 1, log=print) -> dict:
+    """Render the fixed evaluation set, measure ``model`` and the classical baseline on
+    it, and write ``dest/quality_floors.json`` just below what the model measures."""
+    from hda.detectors import ClassicalDetector
+    from hda.network import NetworkDetector
+    from hda.train.evaluate import evaluate_detectors
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = evaluate_detectors(
+            evaluation_set(Path(tmp)),
+            {
+                "network": NetworkDetector(model, intra_op_threads=threads),
+                "classical": ClassicalDetector(),
+            },
+        )
+    floors = quality_floors(res["network"], res["classical"])
+    (Path(dest) / "quality_floors.json").write_text(json.dumps(floors, indent=1))
+    log(f"quality floors written ({floors['measured_on']})")
+    return floors
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The options of `lander ship-model`."""
-    ap.add_argument("--run", required=True, help="`lander train --card` folder")
-    ap.add_argument("--data", required=True, help="dataset with val and test splits")
+    ap.add_argument("--run", default=None, help="`lander train --card` folder (required)")
+    ap.add_argument(
+        "--data", default=None, help="dataset with val and test splits (required)"
+    )
+    ap.add_argument(
+        "--floors-only",
+        action="store_true",
+        help="only re-measure the model already in --dest on the fixed evaluation set and "
+        "rewrite its quality_floors.json (after a change to the world's rendering or truth)",
+    )
     ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
     ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")
     ap.add_argument("--notes", default=None, help="markdown notes for the card")
@@ -226,6 +254,15 @@ def run(args) -> int:
     """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
     from sim.errors import InputError
 
+    if args.floors_only:
+        dest = Path(args.dest) if args.dest else DEFAULT_MODEL.parent
+        if not (dest / DEFAULT_MODEL.name).is_file():
+            raise InputError(str(dest / DEFAULT_MODEL.name), "--dest", "no shipped model here")
+        write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
+        return 0
+    for opt in ("--run", "--data"):
+        if getattr(args, opt[2:]) is None:
+            raise InputError("lander ship-model", opt, "is required (unless --floors-only)")
     for opt, path, what in (
         ("--run", Path(args.run) / "model_card.json", "a `lander train --card` record"),
         ("--run", Path(args.run) / DEFAULT_MODEL.name, "the trained model"),

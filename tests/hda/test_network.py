@@ -287,14 +287,13 @@ QUALITY_FLOORS = (
 def test_shipped_model_quality(tmp_path):
     pytest.importorskip("mujoco")
     from hda.detectors import ClassicalDetector
-    from hda.train.evaluate import evaluate_detectors, load_items
-    from sim.dataset import generate, split_of_seed
+    from hda.train.evaluate import evaluate_detectors
+    from sim.dataset import split_of_seed
+    from sim.ship_model import EVAL_SEEDS, evaluation_set
 
-    seed = 90019  # last digit 9: a test-split seed, far from the training seeds (1000+)
-    assert split_of_seed(seed) == "test"
-    generate(tmp_path / "eval", 3, views_per_world=3, base_seed=seed, log=lambda *a: None)
+    assert all(split_of_seed(s) == "test" for s in EVAL_SEEDS)
     res = evaluate_detectors(
-        list(load_items(tmp_path / "eval", "test")),
+        evaluation_set(tmp_path),
         {"network": NetworkDetector(intra_op_threads=1), "classical": ClassicalDetector()},
     )
     net, cla = res["network"], res["classical"]
