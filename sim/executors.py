@@ -3,12 +3,23 @@
 - ``workers >= 1`` (default 1): local worker processes, started with 'spawn', one
   run per process, so each run starts from a fresh interpreter (its own EGL context,
   no state leaking between runs) and memory stays flat over long campaigns; the cost
-  is one interpreter start and import per run.
+  is one interpreter start and import per run. Workers die with the campaign process
+  (`die_with_parent`) and ignore SIGINT, from their first instruction on (the
+  campaign stops them, see `make_executor`).
 - ``workers == 0``: in the calling process, one run after the other, for debugging
   (breakpoints work). Records are the same as with worker processes.
 - ``scheduler='tcp://HOST:PORT'``: an existing dask.distributed cluster.
 - ``dask_local=K``: a dask LocalCluster of K single-threaded worker processes on the
-  loopback interface only (no dashboard).
+  loopback interface only, with no dashboard and no HTTP routes (dask's scheduler
+  always opens an HTTP server; it gets a random loopback port and serves nothing).
+  dask's own workers exit when their parent goes away.
+
+Every path runs with one thread per numeric library (`one_thread_per_library`: BLAS,
+OpenMP, OpenCV, Mesa's llvmpipe), set before the libraries load where a process is
+fresh and at run time where they are loaded, so that the same run gives the same
+record on every executor. onnxruntime sessions name their thread count themselves
+(`hda.network.make_session`), the same everywhere. (A worker of a shared dask cluster
+keeps these settings after it flew a run.)
 
 dask is an optional extra, imported only when asked for.
 """
@@ -16,22 +27,54 @@ dask is an optional extra, imported only when asked for.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import ctypes
 import multiprocessing
 import os
+import re
+import signal
+import sys
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 DASK_INSTALL_HINT = "dask is not installed: pip install -e '.[dask]'"
 
+# Libraries that start a thread per core on their own: Mesa's llvmpipe rasteriser, BLAS,
+# OpenMP, OpenCV. With several workers on a machine of as many cores they only fight each
+# other, and a BLAS reduction split over threads may round differently.
+THREAD_ENV = (
+    "LP_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENCV_FOR_THREADS_NUM",
+)
+# OpenBLAS builds name their setter differently (numpy's and scipy's wheels prefix it).
+_OPENBLAS_SETTERS = (
+    ("openblas_set_num_threads", "openblas_get_num_threads"),
+    ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+    ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+    ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
+)
+# How often a worker's watchdog looks for its parent [s].
+WATCHDOG_PERIOD_S = 0.5
+_PR_SET_PDEATHSIG = 1
+
 
 class InProcessExecutor(cf.Executor):
-    """Runs each submitted call at once, in this process; returns finished futures."""
+    """Runs each submitted call at once, in this process; returns finished futures.
+
+    An ``Exception`` is handed to the future; anything else (KeyboardInterrupt, a
+    campaign's stop signal) propagates to the caller at once.
+    """
 
     def submit(self, fn, /, *args, **kwargs) -> cf.Future:
         future: cf.Future = cf.Future()
         try:
             future.set_result(fn(*args, **kwargs))
-        except BaseException as e:  # noqa: BLE001 - hand every failure to the caller's future
+        except Exception as e:  # noqa: BLE001 - hand every failure to the caller's future
             future.set_exception(e)
         return future
 
@@ -55,15 +98,163 @@ def describe(workers: int = 1, scheduler: str | None = None, dask_local: int | N
     return f"{workers} local worker process{'es' if workers != 1 else ''}"
 
 
-# Libraries that start a thread per core on their own: Mesa's llvmpipe rasteriser, BLAS,
-# OpenMP. With several workers on a machine of as many cores they only fight each other.
-_THREAD_ENV = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# --------------------------------------------------------------------------- threads
+def _openblas_libraries() -> list[str]:
+    """Paths of the OpenBLAS libraries loaded in this process (Linux; [] elsewhere)."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as f:
+            maps = f.read()
+    except OSError:
+        return []
+    paths = re.findall(r"(/\S*openblas\S*\.so\S*)", maps, flags=re.IGNORECASE)
+    return sorted(set(paths))
 
 
-def one_core_per_worker() -> None:
-    """Worker initializer: one thread per library, so K workers use K cores, not K^2."""
-    for name in _THREAD_ENV:
-        os.environ.setdefault(name, "1")
+def _openblas_threads(n: int | None) -> dict[str, int]:
+    """Set (``n``) or only read (None) each loaded OpenBLAS's thread count.
+
+    Returns:
+        library path -> the count it had before.
+    """
+    before = {}
+    for path in _openblas_libraries():
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for setter, getter in _OPENBLAS_SETTERS:
+            if hasattr(lib, setter) and hasattr(lib, getter):
+                before[path] = int(getattr(lib, getter)())
+                if n is not None:
+                    getattr(lib, setter)(int(n))
+                break
+    return before
+
+
+def one_thread_per_library() -> dict:
+    """One thread for every numeric library of this process; returns what it replaced.
+
+    Sets the environment variables of `THREAD_ENV` to 1 (read by libraries loaded from
+    now on) and the thread count of those already loaded: OpenBLAS (numpy's, scipy's)
+    and OpenCV. Give the result to `restore_threads` to undo it.
+    """
+    previous = {
+        "env": {name: os.environ.get(name) for name in THREAD_ENV},
+        "openblas": _openblas_threads(1),
+        "cv2": None,
+    }
+    for name in THREAD_ENV:
+        os.environ[name] = "1"
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        previous["cv2"] = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+    return previous
+
+
+def restore_threads(previous: dict) -> None:
+    """Undo `one_thread_per_library` (``previous`` is what it returned)."""
+    for name, value in previous["env"].items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+    for path, n in previous["openblas"].items():
+        lib = ctypes.CDLL(path)
+        for setter, _ in _OPENBLAS_SETTERS:
+            if hasattr(lib, setter):
+                getattr(lib, setter)(n)
+                break
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None and previous["cv2"] is not None:
+        cv2.setNumThreads(previous["cv2"])
+
+
+# --------------------------------------------------------------------------- workers
+def _watch_parent(parent_pid: int, period_s: float) -> None:
+    while True:
+        time.sleep(period_s)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+def die_with_parent(parent_pid: int, period_s: float = WATCHDOG_PERIOD_S) -> None:
+    """Make this process exit when process ``parent_pid`` (its parent) goes away.
+
+    On Linux the kernel kills it (``prctl(PR_SET_PDEATHSIG, SIGKILL)``); everywhere a
+    daemon thread checks ``os.getppid()`` every ``period_s`` and exits when it changed.
+    A parent already gone by now ends this process at once.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid, period_s), name="parent-watchdog", daemon=True
+    ).start()
+
+
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+class _SpawnProcess(multiprocessing.context.SpawnProcess):
+    """A spawned process that starts with SIGINT and SIGTERM blocked (`init_worker`
+    unblocks them), so that a Ctrl-C reaching a worker while it starts up leaves no
+    traceback: the campaign process handles it and kills its workers."""
+
+    def start(self):
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class _SpawnContext(multiprocessing.context.SpawnContext):
+    Process = _SpawnProcess
+
+
+def init_worker(parent_pid: int) -> None:
+    """Worker process initializer: die with the campaign, leave SIGINT to it, one thread.
+
+    Runs before the run's modules are imported, so the thread settings reach libraries
+    that read them only when they load.
+    """
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+    one_thread_per_library()
+
+
+def kill_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """SIGKILL every worker process of ``pool`` and wait for them to be gone."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.kill()
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.join(timeout=10)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def worker_slots(executor: cf.Executor, workers: int) -> int:
+    """How many runs the executor flies at once (for queue depth and the ETA)."""
+    client = getattr(executor, "_client", None)
+    if client is not None:  # a dask ClientExecutor
+        try:
+            return max(1, sum(client.nthreads().values()))
+        except Exception:  # noqa: BLE001 - a scheduler that does not answer: guess
+            return 1
+    return max(1, workers)
 
 
 @contextmanager
@@ -73,6 +264,9 @@ def make_executor(
     dask_local: int | None = None,
 ) -> Iterator[cf.Executor]:
     """Open an executor for campaign runs; closes it (and any cluster it started) on exit.
+
+    Leaving the block with an exception (a stop signal included) kills the local worker
+    processes at once instead of waiting for their runs; queued runs are cancelled.
 
     Args:
         workers: local worker processes (0: run in this process).
@@ -91,41 +285,67 @@ def make_executor(
         raise ValueError(f"dask_local must be >= 1, got {dask_local}")
 
     if scheduler or dask_local:
-        distributed = _import_dask_distributed()
-        cluster = None
-        if dask_local:
-            # Loopback only: the cluster must not listen on any outward interface.
-            cluster = distributed.LocalCluster(
-                n_workers=dask_local,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                host="127.0.0.1",
-            )
-        client = distributed.Client(cluster if cluster is not None else scheduler)
-        try:
-            # pure=False: every submission is its own task, even a resubmitted one.
-            yield client.get_executor(pure=False)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        yield from _dask_executor(scheduler, dask_local)
         return
 
     if workers == 0:
-        yield InProcessExecutor()
+        previous = one_thread_per_library()
+        try:
+            yield InProcessExecutor()
+        finally:
+            restore_threads(previous)
         return
 
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=one_core_per_worker if workers > 1 else None,
+        mp_context=_SpawnContext(),
+        initializer=init_worker,
+        initargs=(os.getpid(),),
         # One run per process. Also: on CPython 3.11-3.13 a value above 1 can deadlock
         # the pool once a worker retires (cpython gh-115634); 1 is not affected.
         max_tasks_per_child=1,
     )
     try:
         yield pool
+    except BaseException:
+        kill_workers(pool)
+        raise
     finally:
-        # cancel_futures: on Ctrl-C do not sit through the queued runs.
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask_executor(scheduler: str | None, dask_local: int | None):
+    distributed = _import_dask_distributed()
+    import dask
+
+    cluster = None
+    if dask_local:
+        # Loopback only, nothing on 8787: no dashboard, and the HTTP server the
+        # scheduler opens anyway gets a random port and no routes.
+        with dask.config.set(
+            {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+        ):
+            cluster = distributed.LocalCluster(
+                n_workers=dask_local,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                host="127.0.0.1",
+            )
+    try:
+        client = distributed.Client(cluster if cluster is not None else scheduler)
+        try:
+            # pure=False: every submission is its own task, even a resubmitted one.
+            executor = client.get_executor(pure=False)
+            try:
+                yield executor
+            except BaseException:
+                with contextlib.suppress(Exception):
+                    executor.shutdown(wait=False)  # cancels what has not finished
+                raise
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()

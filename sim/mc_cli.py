@@ -2,15 +2,25 @@
 
 `expand_shorthand` turns the older form ``lander mc SCENARIO ...`` into
 ``lander mc run SCENARIO ...``; `sim.cli.main` applies it to its arguments.
+
+Exit status of ``mc run``: 0 when the campaign completed, 2 for bad input (one line;
+nothing written) or a folder in use by another campaign, 130 / 143 when SIGINT /
+SIGTERM stopped it (one line saying how to resume: the same command), 1 otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
 from sim.errors import InputError
+
+# `sim.montecarlo.MAX_RUNS` and `DEFAULT_RUN_FN`, repeated so that building the parser
+# imports nothing heavy (a test keeps them equal).
+MAX_RUNS = 1_000_000
+DEFAULT_RUN_FN = "sim.runner:run_one"
 
 SUBCOMMANDS = ("run", "report")
 
@@ -27,8 +37,9 @@ def expand_shorthand(argv: list[str]) -> list[str]:
     return argv
 
 
-def _int_at_least(low: int):
-    """An argparse type: an integer >= ``low`` (else a one-line usage error, exit 2)."""
+def _int_at_least(low: int, high: int | None = None):
+    """An argparse type: an integer >= ``low`` (and <= ``high``), else a one-line usage
+    error (exit 2)."""
 
     def parse(text: str) -> int:
         try:
@@ -37,6 +48,8 @@ def _int_at_least(low: int):
             raise argparse.ArgumentTypeError(f"want an integer, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
         return value
 
     return parse
@@ -64,11 +77,19 @@ def add_parser(sub, scenario_args, func) -> None:
         "run",
         help="run or resume a campaign",
         description="Run a campaign, or resume it: the same command on the same folder "
-        "flies only the runs that are missing. Writes DIR/runs/<index>.json, "
-        "DIR/results.parquet and DIR/report.html.",
+        "flies only the runs that are missing (and those whose record is invalid or "
+        "failed with an input or infrastructure error). Writes DIR/runs/<index>.json, "
+        "DIR/results.parquet and DIR/report.html. One campaign per folder at a time "
+        "(DIR/.lock). Ctrl-C or SIGTERM stops it cleanly; the same command resumes.",
     )
     scenario_args(s)
-    s.add_argument("-n", "--runs", type=_int_at_least(1), default=20, help="runs per selector")
+    s.add_argument(
+        "-n",
+        "--runs",
+        type=_int_at_least(1, MAX_RUNS),
+        default=20,
+        help=f"runs per selector, at most {MAX_RUNS:,}",
+    )
     s.add_argument(
         "--seed",
         type=_int_at_least(0),
@@ -80,7 +101,7 @@ def add_parser(sub, scenario_args, func) -> None:
         "--workers",
         type=_int_at_least(0),
         default=2,
-        help="local worker processes (0: in this process)",
+        help="local worker processes (0: in this process); at most the CPU count",
     )
     s.add_argument(
         "--scheduler",
@@ -92,7 +113,8 @@ def add_parser(sub, scenario_args, func) -> None:
         type=_int_at_least(1),
         default=None,
         metavar="K",
-        help="start a K-worker dask LocalCluster on loopback (default: local workers)",
+        help="start a K-worker dask LocalCluster on loopback, K at most the CPU count "
+        "(default: local workers)",
     )
     s.add_argument(
         "--selectors",
@@ -104,9 +126,26 @@ def add_parser(sub, scenario_args, func) -> None:
         "--record",
         choices=("failures", "all", "none"),
         default="failures",
-        help="which runs keep their recording DIR/runs/<name>/run.rrd (about 12 MB each)",
+        help="which runs keep their recording DIR/runs/<name>/run.rrd (about 8.6 MB each at "
+        "1024 x 768)",
     )
-    s.add_argument("--out", default=None, help="campaign folder (default: out/mc-<scenario name>)")
+    s.add_argument(
+        "--retry-errors",
+        action="store_true",
+        help="also fly again the runs recorded as sim_error of class 'run' (those that "
+        "raised in the run itself; input and infrastructure errors are always flown again)",
+    )
+    s.add_argument(
+        "--run-fn",
+        default=DEFAULT_RUN_FN,
+        metavar="MODULE:FUNCTION",
+        help="the function that flies one run (for tests and custom harnesses)",
+    )
+    s.add_argument(
+        "--out",
+        default=None,
+        help="campaign folder (default: out/mc-<scenario name, as letters, digits and _.->)",
+    )
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=func)
 
@@ -119,6 +158,29 @@ def add_parser(sub, scenario_args, func) -> None:
     r.set_defaults(func=func)
 
 
+def resume_command(args, out: Path) -> str:
+    """The ``lander mc run`` command that resumes the campaign of ``args`` in ``out``."""
+    parts = ["lander", "mc", "run", args.scenario]
+    for item in args.overrides:
+        parts += ["--set", item]
+    parts += ["-n", str(args.runs), "--seed", str(args.seed), "--workers", str(args.workers)]
+    if args.scheduler:
+        parts += ["--scheduler", args.scheduler]
+    if args.dask_local:
+        parts += ["--dask-local", str(args.dask_local)]
+    if args.selectors:
+        parts += ["--selectors", args.selectors]
+    parts += ["--record", args.record]
+    if args.retry_errors:
+        parts.append("--retry-errors")
+    if args.run_fn != DEFAULT_RUN_FN:
+        parts += ["--run-fn", args.run_fn]
+    if args.no_progress:
+        parts.append("--no-progress")
+    parts += ["--out", str(out)]
+    return shlex.join(parts)
+
+
 def main(args) -> int:
     """Run or resume a campaign (``mc run``), or rewrite its report (``mc report``)."""
     if args.mc_command == "report":
@@ -129,7 +191,13 @@ def main(args) -> int:
             raise InputError(str(d), "", "not a campaign folder (no campaign.json)")
         print(f"wrote {write_report(d)}")
         return 0
-    from sim.montecarlo import SELECTORS, format_summary, run_campaign
+    from sim.montecarlo import (
+        SELECTORS,
+        CampaignInterrupted,
+        campaign_folder_name,
+        format_summary,
+        run_campaign,
+    )
     from sim.scenario import load_scenario
 
     selectors = [s.strip() for s in args.selectors.split(",")] if args.selectors else None
@@ -137,19 +205,30 @@ def main(args) -> int:
         if s not in SELECTORS:
             raise InputError("--selectors", s, f"unknown selector ({', '.join(SELECTORS)})")
     spec = load_scenario(args.scenario, args.overrides)
-    out = Path(args.out) if args.out else Path("out") / f"mc-{spec.name}"
-    result = run_campaign(
-        spec,
-        n_runs=args.runs,
-        seed=args.seed,
-        out_dir=out,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        dask_local=args.dask_local,
-        selectors=selectors,
-        progress=not args.no_progress and sys.stderr.isatty(),
-        record=args.record,
-    )
+    out = Path(args.out) if args.out else Path("out") / campaign_folder_name(spec.name)
+    try:
+        result = run_campaign(
+            spec,
+            n_runs=args.runs,
+            seed=args.seed,
+            out_dir=out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            dask_local=args.dask_local,
+            selectors=selectors,
+            run_fn=args.run_fn,
+            progress=not args.no_progress and sys.stderr.isatty(),
+            record=args.record,
+            retry_errors=args.retry_errors,
+            scenario_file=args.scenario,
+        )
+    except CampaignInterrupted as e:
+        print(
+            f"lander: {e}: {e.recorded} of {e.planned} runs recorded, nothing partial left; "
+            f"resume with: {resume_command(args, out)}",
+            file=sys.stderr,
+        )
+        return e.exit_status
     print(format_summary(result))
     print(f"results: {out / 'results.parquet'}, report: {out / 'report.html'}")
     return 0

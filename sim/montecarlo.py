@@ -7,20 +7,60 @@ comparing selectors) and keeps everything in one folder ``DIR``:
   ``selectors`` and ``run_fn``. A campaign started again on the same ``DIR`` skips the
   runs that are already there; one made from a different scenario, seed, selector list
   or run function is refused (`InputError`).
+- ``DIR/.lock``: one campaign per folder at a time. A campaign holds an exclusive
+  ``fcntl.flock`` on it for its whole life (the file names the holder: pid, host, start
+  time); a second campaign on the folder is refused (`InputError`, exit 2). The lock
+  goes with the process, however it ends. (``flock`` is local: two machines sharing
+  ``DIR`` over NFS are not kept apart.)
 - ``DIR/runs/<run_index>.json`` (no selectors given) or
   ``DIR/runs/<selector>-<run_index>.json`` (``selectors=[...]``): one record per run,
-  written atomically when the run ends. Record ``index`` is ``run_index`` without
-  selectors and ``selector_position * n_runs + run_index`` with them, so it is unique.
+  written atomically by the campaign process when the run ends. Record ``index`` is
+  ``run_index`` without selectors and ``selector_position * n_runs + run_index`` with
+  them, so it is unique.
 - ``DIR/runs/<name>/run.rrd``: the run's recording, kept as ``record`` says:
   ``failures`` (the default) keeps failed runs' recordings only, ``all`` every one,
   ``none`` records nothing. A kept recording is named in the record (``recording``,
   relative to ``DIR``). Each attempt flies into its own hidden folder
-  ``DIR/runs/.<name>.<random>.tmp/`` (``run_fn``'s ``out_dir``), which becomes
-  ``DIR/runs/<name>/`` when kept and is removed otherwise, so campaigns resumed at the
-  same time on one ``DIR`` never write to the same file.
+  ``DIR/runs/.<name>.<random>.tmp/`` (``run_fn``'s ``out_dir``), which the campaign
+  process makes ``DIR/runs/<name>/`` when kept and removes otherwise.
 - ``DIR/results.parquet``: one flat row per record, rebuilt from the run files; its
   schema metadata holds the scenario sha256, the package version and each column's unit.
 - ``DIR/report.html``: the self-contained report (`sim.report.write_report`).
+
+Resuming. Every record found is checked (`record_problem`): its shape (keys and types)
+and that it belongs to this campaign (scenario sha256, seed, index, selector, run seeds
+and dispersed values as this campaign draws them). One that fails is moved to
+``DIR/runs/.invalid/`` and its run flown again; it never reaches the results. A run
+that failed has ``sim_error`` and an ``error_class``:
+
+- ``run``: the run function raised: the run's own outcome for its seed (a numerical
+  failure, a bug that this world triggers). Kept on resume, like a landing failure;
+  ``retry_errors`` (``lander mc --retry-errors``) flies it again.
+- ``input``: the run function raised `InputError` (say, a model file that does not
+  load) or the run's dispersed values are out of range. Flown again on resume.
+- ``infrastructure``: not the run's doing: its worker process died, the worker could
+  not set the run up (import, spec), or the machine failed it (``MemoryError``,
+  ``OSError``: memory, disk, file handles). Flown again on resume.
+
+A record without ``error_class`` (written before there was one) counts as
+infrastructure. A campaign whose first runs (three, or all when fewer) all fail with
+the same input error stops with that error (exit 2).
+
+Stopping. SIGINT and SIGTERM stop a campaign cleanly: queued runs are cancelled, the
+worker processes killed, attempt folders removed, and `CampaignInterrupted` raised
+(``lander mc`` prints how to resume and exits 130 or 143). Worker processes also die
+with the campaign process when it is killed (`sim.executors.die_with_parent`).
+
+Budgets. ``n_runs`` is at most `MAX_RUNS` per selector; dispersions are drawn run by
+run as runs are queued (never all at once), and at most two runs per worker wait in
+the queue. Local workers (``workers``, ``dask_local``) are capped at the CPU count
+(`sim.executors.usable_cpus`; said on stderr). Reading a campaign (`load_campaign`, the report) costs memory for the
+records present only, whatever ``n_runs`` says.
+
+Pre-flight (`preflight`): before anything is written, the dispersions (every uniform
+range at both ends, the first `PREFLIGHT_RUNS` runs' draws), the files the scenario
+names (`sim.scenario.check_files`), the run function and the HDA selector (built once,
+which loads its model) are checked; bad input raises `InputError`.
 
 Each run's dispersions come from the campaign seed and the run index alone (the
 ``dispersion`` stream of `sim.seeding.run_streams`), so the same run index gets the same
@@ -30,17 +70,25 @@ dispersed world under every selector, alone or inside a campaign, on any executo
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import copy
+import fcntl
 import importlib
 import json
 import os
+import re
 import shutil
+import signal
+import socket
 import sys
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +96,14 @@ from pydantic import ValidationError
 
 from sim.atomic import TMP_SUFFIX, atomic_write_bytes, atomic_write_json, temp_name
 from sim.errors import InputError
-from sim.executors import make_executor
-from sim.scenario import ScenarioSpec, updated
+from sim.executors import (
+    InProcessExecutor,
+    make_executor,
+    one_thread_per_library,
+    usable_cpus,
+    worker_slots,
+)
+from sim.scenario import ScenarioSpec, check_files, updated
 from sim.seeding import run_streams
 from sim.stats import success_table
 
@@ -58,9 +112,23 @@ RECORD_SCHEMA_VERSION = 1
 SELECTORS = ("ils", "oracle", "hda")
 # Which runs keep their recording (``run_campaign(record=...)``, ``lander mc --record``).
 RECORD_MODES = ("failures", "all", "none")
+# Why a run is ``sim_error`` (the module docstring says which are flown again).
+ERROR_CLASSES = ("run", "input", "infrastructure")
 PACKAGE = "lunar-hda-testbed"
-# Temporary files and attempt folders untouched for this long belong to a dead campaign.
-_STALE_TEMP_AGE_S = 3600.0
+# The most runs per selector a campaign may plan (``lander mc -n``).
+MAX_RUNS = 1_000_000
+# Pre-flight draws the dispersions of this many first runs.
+PREFLIGHT_RUNS = 1000
+# A campaign stops when its first runs (this many, or all when fewer) fail with one input error.
+INPUT_ERROR_STOP_RUNS = 3
+LOCK_NAME = ".lock"
+INVALID_DIR = ".invalid"
+# Invalid records named one by one on stderr; the rest are counted.
+_INVALID_NOTES = 10
+# Longest scenario-name part of a default campaign folder name.
+_SLUG_MAX_CHARS = 64
+# The signals that stop a campaign cleanly, and the exit status each gives.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # DESIGN.md section 5, in its order; parquet gets one bool column per mode.
 FAILURE_MODES = (
     "tipped_over",
@@ -95,11 +163,54 @@ _DISPERSION_TARGETS = {
     ("lander", "dry_mass_kg"): "dispersions.mass_error_sigma_kg",
     ("hda", "latency_s"): "dispersions.hda_latency_s",
 }
+# The uniform dispersions: (dispersions key, value key).
+_UNIFORM = (
+    "sun_elevation_deg",
+    "sun_azimuth_deg",
+    "rock_abundance_k",
+    "crater_density_scale",
+    "hda_latency_s",
+)
 
 
 # Wall-clock fields of a record and of `sim.runner` summaries (latency_s is handled
 # apart: it is wall-clock only when measured).
 _WALL_KEYS = frozenset({"wall_s", "wall_timings_s", "compute_s", "max_solve_s"})
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """A campaign stopped by SIGINT or SIGTERM, cleanly (nothing partial left).
+
+    Attributes:
+        signum: the signal.
+        exit_status: 128 + signum (130 for SIGINT, 143 for SIGTERM).
+        recorded: records present when it stopped (set by `run_campaign`).
+        planned: records the campaign plans.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        self.exit_status = 128 + self.signum
+        self.recorded: int | None = None
+        self.planned: int | None = None
+        super().__init__(f"stopped by {signal.Signals(self.signum).name}")
+
+
+class RunsInputError(InputError):
+    """The first runs of a campaign all failed with the same input error (exit 2)."""
+
+    def __init__(self, error: str, runs: int):
+        self.error = " ".join(str(error).split())
+        self.runs = runs
+        super().__init__("", "", self.error)
+
+    def __str__(self) -> str:
+        return f"{self.error} (the first {self.runs} runs all failed with it)"
+
+
+def _note(message: str) -> None:
+    """One line for the person running the campaign (stderr)."""
+    print(f"lander: {message}", file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------- dispersions
@@ -115,13 +226,7 @@ def check_dispersions(spec: ScenarioSpec) -> None:
         InputError: naming the dispersion key.
     """
     d = spec.dispersions
-    for key in (
-        "sun_elevation_deg",
-        "sun_azimuth_deg",
-        "rock_abundance_k",
-        "crater_density_scale",
-        "hda_latency_s",
-    ):
+    for key in _UNIFORM:
         bounds = getattr(d, key)
         if bounds is not None and bounds[0] > bounds[1]:
             raise InputError(
@@ -129,30 +234,19 @@ def check_dispersions(spec: ScenarioSpec) -> None:
             )
 
 
-def sample_run(
+def dispersion_values(
     spec: ScenarioSpec, campaign_seed: int, index: int
-) -> tuple[ScenarioSpec, dict[str, Any], int | None]:
-    """The dispersed spec of run ``index`` of a campaign seeded with ``campaign_seed``.
+) -> tuple[dict[str, Any], int | None]:
+    """The dispersed values of run ``index`` and its terrain seed (cheap: no spec built).
 
-    Sigmas are 1-sigma Gaussian, ranges uniform. Offsets add to the scenario's nominal
-    values (approach state, navigation bias, dry mass); thrust and Isp errors are
-    relative (``thrust_max_N * (1 + error)``). Errors are applied to the world's vehicle
-    (the spec's ``lander`` section) and recorded; what guidance believes is the
-    runner's business.
-
-    Args:
-        spec: the campaign's scenario.
-        campaign_seed: the campaign seed; it becomes the run spec's ``seed``.
-        index: the run index.
+    Sigmas are 1-sigma Gaussian, ranges uniform. Offsets (``*_offset_*``, ``*_bias_*``,
+    ``mass_error_kg``) add to the scenario's nominal values; thrust and Isp errors are
+    relative.
 
     Returns:
-        (run_spec, values, terrain_seed): the spec to fly (``run_fn(run_spec, index,
-        terrain_seed=terrain_seed)``), the dispersed values (flat, only the dispersions
-        that are on), and the run's terrain seed (None: the terrain of ``campaign_seed``,
-        shared by all runs of a 'fixed'-terrain campaign).
-
-    Raises:
-        InputError: when a dispersed value falls outside what the spec allows.
+        (values, terrain_seed): the values flat, only the dispersions that are on; the
+        terrain seed (None: the terrain of ``campaign_seed``, shared by all runs of a
+        'fixed'-terrain campaign).
     """
     d = spec.dispersions
     rng = run_streams(campaign_seed, index).dispersion
@@ -165,45 +259,29 @@ def sample_run(
     z_thrust, z_isp, z_mass = rng.standard_normal(3)
     terrain_draw = int(rng.integers(0, _TERRAIN_SEED_LIMIT))
 
-    data = spec.model_dump()
-    data["seed"] = int(campaign_seed)
     values: dict[str, Any] = {}
     axes = ("x", "y", "z")
-
     if any(s > 0 for s in d.position_sigma_m):
-        offset = [float(s * z) for s, z in zip(d.position_sigma_m, z_position, strict=True)]
-        data["approach"]["position_m"] = tuple(
-            p + o for p, o in zip(spec.approach.position_m, offset, strict=True)
-        )
-        values.update({f"position_offset_{a}_m": o for a, o in zip(axes, offset, strict=True)})
+        for a, s, z in zip(axes, d.position_sigma_m, z_position, strict=True):
+            values[f"position_offset_{a}_m"] = float(s * z)
     if any(s > 0 for s in d.velocity_sigma_mps):
-        offset = [float(s * z) for s, z in zip(d.velocity_sigma_mps, z_velocity, strict=True)]
-        data["approach"]["velocity_mps"] = tuple(
-            v + o for v, o in zip(spec.approach.velocity_mps, offset, strict=True)
-        )
-        values.update({f"velocity_offset_{a}_mps": o for a, o in zip(axes, offset, strict=True)})
+        for a, s, z in zip(axes, d.velocity_sigma_mps, z_velocity, strict=True):
+            values[f"velocity_offset_{a}_mps"] = float(s * z)
     if d.nav_position_bias_sigma_m > 0:
-        bias = [float(d.nav_position_bias_sigma_m * z) for z in z_nav_bias]
-        data["navigation"]["position_bias_m"] = tuple(
-            b0 + b for b0, b in zip(spec.navigation.position_bias_m, bias, strict=True)
-        )
-        values.update({f"nav_position_bias_{a}_m": b for a, b in zip(axes, bias, strict=True)})
+        for a, z in zip(axes, z_nav_bias, strict=True):
+            values[f"nav_position_bias_{a}_m"] = float(d.nav_position_bias_sigma_m * z)
     if d.nav_position_noise_m is not None:
         # A level, not a draw: the noise itself comes from the run's navigation stream.
-        data["navigation"]["position_noise_m"] = float(d.nav_position_noise_m)
         values["nav_position_noise_m"] = float(d.nav_position_noise_m)
-    if d.sun_elevation_deg is not None:
-        values["sun_elevation_deg"] = _uniform(u_sun_elevation, d.sun_elevation_deg)
-        data["lighting"]["sun_elevation_deg"] = values["sun_elevation_deg"]
-    if d.sun_azimuth_deg is not None:
-        values["sun_azimuth_deg"] = _uniform(u_sun_azimuth, d.sun_azimuth_deg)
-        data["lighting"]["sun_azimuth_deg"] = values["sun_azimuth_deg"]
-    if d.rock_abundance_k is not None:
-        values["rock_abundance_k"] = _uniform(u_rocks, d.rock_abundance_k)
-        data["terrain"]["rocks"]["abundance_k"] = values["rock_abundance_k"]
-    if d.crater_density_scale is not None:
-        values["crater_density_scale"] = _uniform(u_craters, d.crater_density_scale)
-        data["terrain"]["craters"]["density_scale"] = values["crater_density_scale"]
+    uniform = {
+        "sun_elevation_deg": u_sun_elevation,
+        "sun_azimuth_deg": u_sun_azimuth,
+        "rock_abundance_k": u_rocks,
+        "crater_density_scale": u_craters,
+    }
+    for key, u in uniform.items():
+        if getattr(d, key) is not None:
+            values[key] = _uniform(u, getattr(d, key))
     # Vehicle errors belong to the truth only: guidance keeps flying the nominal vehicle.
     # They reach the run function as ``truth`` (see `truth_of`), not through the spec.
     if d.thrust_error_sigma > 0:
@@ -214,14 +292,56 @@ def sample_run(
         values["mass_error_kg"] = float(d.mass_error_sigma_kg * z_mass)
     if d.hda_latency_s is not None:
         values["hda_latency_s"] = _uniform(u_latency, d.hda_latency_s)
-        data["hda"]["latency_s"] = values["hda_latency_s"]
     terrain_seed = None
     if d.terrain_seed == "per_run":
         terrain_seed = terrain_draw
         values["terrain_seed"] = terrain_seed
+    return values, terrain_seed
 
+
+def apply_dispersion(
+    spec: ScenarioSpec, campaign_seed: int, values: dict[str, Any], where: str
+) -> ScenarioSpec:
+    """The spec to fly with dispersed ``values`` (from `dispersion_values`).
+
+    Args:
+        where: names the values in an error (``"run 7"``).
+
+    Raises:
+        InputError: naming the dispersion key, when a value falls outside what the spec
+            allows.
+    """
+    data = spec.model_dump()
+    data["seed"] = int(campaign_seed)
+    axes = ("x", "y", "z")
+
+    def shifted(nominal, prefix, unit):
+        return tuple(v + values[f"{prefix}_{a}_{unit}"] for v, a in zip(nominal, axes, strict=True))
+
+    if "position_offset_x_m" in values:
+        data["approach"]["position_m"] = shifted(spec.approach.position_m, "position_offset", "m")
+    if "velocity_offset_x_mps" in values:
+        data["approach"]["velocity_mps"] = shifted(
+            spec.approach.velocity_mps, "velocity_offset", "mps"
+        )
+    if "nav_position_bias_x_m" in values:
+        data["navigation"]["position_bias_m"] = shifted(
+            spec.navigation.position_bias_m, "nav_position_bias", "m"
+        )
+    if "nav_position_noise_m" in values:
+        data["navigation"]["position_noise_m"] = values["nav_position_noise_m"]
+    if "sun_elevation_deg" in values:
+        data["lighting"]["sun_elevation_deg"] = values["sun_elevation_deg"]
+    if "sun_azimuth_deg" in values:
+        data["lighting"]["sun_azimuth_deg"] = values["sun_azimuth_deg"]
+    if "rock_abundance_k" in values:
+        data["terrain"]["rocks"]["abundance_k"] = values["rock_abundance_k"]
+    if "crater_density_scale" in values:
+        data["terrain"]["craters"]["density_scale"] = values["crater_density_scale"]
+    if "hda_latency_s" in values:
+        data["hda"]["latency_s"] = values["hda_latency_s"]
     try:
-        run_spec = ScenarioSpec.model_validate(data)
+        return ScenarioSpec.model_validate(data)
     except ValidationError as e:
         err = e.errors()[0]
         loc = tuple(str(x) for x in err["loc"])
@@ -230,11 +350,44 @@ def sample_run(
             "dispersions",
         )
         raise InputError(
-            spec.name, key, f"run {index}: dispersed {'.'.join(loc)}: {err['msg']}"
+            spec.name, key, f"{where}: dispersed {'.'.join(loc)}: {err['msg']}"
         ) from None
-    return run_spec, values, terrain_seed
 
 
+def check_dispersion_ranges(spec: ScenarioSpec) -> None:
+    """Check that each uniform dispersion range is flyable at both of its ends.
+
+    Raises:
+        InputError: naming the dispersion key whose range end the spec does not allow.
+    """
+    check_dispersions(spec)
+    for key in _UNIFORM:
+        bounds = getattr(spec.dispersions, key)
+        for end in bounds or ():
+            apply_dispersion(spec, spec.seed, {key: float(end)}, f"range end {end}")
+
+
+def sample_run(
+    spec: ScenarioSpec, campaign_seed: int, index: int
+) -> tuple[ScenarioSpec, dict[str, Any], int | None]:
+    """The dispersed spec of run ``index`` of a campaign seeded with ``campaign_seed``.
+
+    Errors are applied to the world's vehicle (the spec's ``lander`` section stays the
+    nominal one, the errors go to the run as its truth, `truth_of`).
+
+    Returns:
+        (run_spec, values, terrain_seed): the spec to fly (``run_fn(run_spec, index,
+        terrain_seed=terrain_seed)``), the dispersed values (`dispersion_values`), and the
+        run's terrain seed.
+
+    Raises:
+        InputError: when a dispersed value falls outside what the spec allows.
+    """
+    values, terrain_seed = dispersion_values(spec, campaign_seed, index)
+    return apply_dispersion(spec, campaign_seed, values, f"run {index}"), values, terrain_seed
+
+
+# --------------------------------------------------------------------------- one run
 def truth_of(spec: ScenarioSpec, values: dict) -> dict:
     """The run's truth/belief differences (``sim.runner.run_one``'s ``truth``)."""
     truth = {}
@@ -276,48 +429,66 @@ def _plain(value):
 def execute_run(task: dict) -> dict:
     """Fly one run of a campaign and return its record (runs in a worker process).
 
-    Any exception of the run function is caught and recorded as ``sim_error`` with its
-    traceback, so a failing run never stops a campaign. The run function writes into a
-    fresh attempt folder next to the run's folder; `keep_or_drop` then keeps it as the
-    run's folder (when ``record_mode`` says so) or removes it.
+    Any exception is caught and recorded as ``sim_error`` with its ``error_class``
+    (module docstring) and traceback, so a failing run never stops a campaign. The run
+    function writes into the task's fresh attempt folder; the campaign process keeps it
+    or removes it (`keep_or_drop`). Libraries run one thread each, on every executor.
 
     Args:
         task: ``record`` (the record so far, without outcome), ``run_spec`` (the
-            dispersed spec as JSON data), ``terrain_seed``, ``truth``, ``run_fn``,
-            ``run_dir`` (the run's folder ``DIR/runs/<name>``) and ``record_mode``
-            (one of `RECORD_MODES`).
+            dispersed spec as JSON data), ``terrain_seed``, ``truth``, ``run_fn`` and
+            ``attempt_dir`` (None: record nothing).
     """
+    one_thread_per_library()
     record = copy.deepcopy(task["record"])
-    run_dir = Path(task["run_dir"])
-    mode = task.get("record_mode", "failures")
-    attempt_dir = temp_name(run_dir) if mode != "none" else None
+    attempt_dir = Path(task["attempt_dir"]) if task.get("attempt_dir") else None
     start_s = time.perf_counter()
     try:
         run_spec = ScenarioSpec.model_validate(task["run_spec"])
         fn = resolve_run_fn(task["run_fn"])
+    except Exception:  # noqa: BLE001 - this worker cannot set the run up: not the run's doing
+        _failed(record, "infrastructure", traceback.format_exc())
+    else:
         kwargs = {"truth": task["truth"]} if task.get("truth") else {}
-        summary = fn(
-            run_spec,
-            run_index=record["run_index"],
-            out_dir=attempt_dir,
-            terrain_seed=task["terrain_seed"],
-            **kwargs,
-        )
-        # A JSON round trip: the record must be plain data, and equal wherever it ran.
-        summary = json.loads(json.dumps(summary, default=_plain))
-        record["success"] = bool(summary["success"])
-        record["failure_modes"] = list(summary.get("failure_modes", []))
-        record["summary"] = summary
-        record["error"] = None
-    except Exception:  # noqa: BLE001 - any failure of a run is that run's sim_error
-        record["success"] = False
-        record["failure_modes"] = ["sim_error"]
-        record["summary"] = None
-        record["error"] = traceback.format_exc()
+        try:
+            summary = fn(
+                run_spec,
+                run_index=record["run_index"],
+                out_dir=attempt_dir,
+                terrain_seed=task["terrain_seed"],
+                **kwargs,
+            )
+            # A JSON round trip: the record must be plain data, and equal wherever it ran.
+            summary = json.loads(json.dumps(summary, default=_plain))
+            record.update(
+                success=bool(summary["success"]),
+                failure_modes=list(summary.get("failure_modes", [])),
+                summary=summary,
+                error=None,
+                error_class=None,
+            )
+        except InputError as e:
+            _failed(record, "input", str(e))
+        except (MemoryError, OSError):
+            _failed(record, "infrastructure", traceback.format_exc())
+        except Exception:  # noqa: BLE001 - any other failure of a run is that run's sim_error
+            _failed(record, "run", traceback.format_exc())
     record["wall_s"] = time.perf_counter() - start_s
-    keep = mode == "all" or (mode == "failures" and not record["success"])
-    record["recording"] = keep_or_drop(attempt_dir, run_dir, keep)
+    record.setdefault("recording", None)
+    problem = record_problem(record)
+    if problem is not None:
+        _failed(record, "run", f"the run function returned a malformed summary: {problem}")
     return record
+
+
+def _failed(record: dict, error_class: str, error: str) -> None:
+    record.update(
+        success=False,
+        failure_modes=["sim_error"],
+        summary=None,
+        error=error,
+        error_class=error_class,
+    )
 
 
 def keep_or_drop(attempt_dir: Path | None, run_dir: Path, keep: bool) -> str | None:
@@ -369,48 +540,299 @@ def comparable_record(record: dict) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- records
+_NONE = type(None)
+# A record's keys and their JSON types; then those that older records lack (a kept
+# recording was not named before ``recording``; ``error_class`` is newer still).
+RECORD_FIELDS: dict[str, tuple[type, ...]] = {
+    "schema_version": (int,),
+    "index": (int,),
+    "run_index": (int,),
+    "selector": (str,),
+    "campaign_seed": (int,),
+    "scenario_sha256": (str,),
+    "run_seed": (dict,),
+    "dispersion": (dict,),
+    "hda_latency_measured": (bool,),
+    "success": (bool,),
+    "failure_modes": (list,),
+    "summary": (dict, _NONE),
+    "error": (str, _NONE),
+    "wall_s": (int, float, _NONE),
+}
+OPTIONAL_RECORD_FIELDS: dict[str, tuple[type, ...]] = {
+    "recording": (str, _NONE),
+    "error_class": (str, _NONE),
+}
+_RUN_SEED_FIELDS = {"seed": (int,), "run_index": (int,), "terrain_seed": (int, _NONE)}
+_RECORDING_PATTERN = re.compile(r"runs/([A-Za-z0-9_-]+)/[A-Za-z0-9_-][A-Za-z0-9_.-]*\.rrd")
+
+
+def _is(value, types: tuple[type, ...]) -> bool:
+    """``isinstance`` where a bool is not an int (JSON's true is no number)."""
+    if isinstance(value, bool):
+        return bool in types
+    return isinstance(value, types)
+
+
+def _short(value, chars: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= chars else text[: chars - 3] + "..."
+
+
+def record_problem(record, expected: dict | None = None, name: str | None = None) -> str | None:
+    """What is wrong with a run record, in a few words; None when nothing is.
+
+    Checks the shape (`RECORD_FIELDS` and `OPTIONAL_RECORD_FIELDS`: keys and types,
+    ``run_seed``'s keys, the schema version, ``error_class``), that outcome, summary and error agree, and, given
+    ``expected``, that the record belongs to the campaign: each key of ``expected``
+    (the campaign's record head for this run, see `record_head`) must be equal.
+
+    Args:
+        record: the record as read from JSON (anything).
+        expected: the fields this campaign gives the run; None checks the shape only.
+        name: the run's name (``3``, ``hda-3``): a kept recording must lie in its folder.
+    """
+    if not isinstance(record, dict):
+        return f"not a JSON object ({type(record).__name__})"
+    for key, types in RECORD_FIELDS.items():
+        if key not in record:
+            return f"no {key}"
+        if not _is(record[key], types):
+            return f"{key} is a {type(record[key]).__name__}"
+    for key, types in OPTIONAL_RECORD_FIELDS.items():
+        if key in record and not _is(record[key], types):
+            return f"{key} is a {type(record[key]).__name__}"
+    if record["schema_version"] != RECORD_SCHEMA_VERSION:
+        return f"schema_version {record['schema_version']}, not {RECORD_SCHEMA_VERSION}"
+    for key, types in _RUN_SEED_FIELDS.items():
+        if not _is(record["run_seed"].get(key, ...), types):
+            return f"run_seed.{key} missing or of the wrong type"
+    if not all(isinstance(m, str) for m in record["failure_modes"]):
+        return "failure_modes holds a non-string"
+    error_class = record.get("error_class")
+    if error_class is not None and error_class not in ERROR_CLASSES:
+        return f"error_class {_short(error_class)}"
+    summary = record["summary"]
+    if record["error"] is None:
+        if summary is None or error_class is not None:
+            return "neither a summary nor an error"
+        if not isinstance(summary.get("success"), bool) or summary["success"] != record["success"]:
+            return "success differs from the summary's"
+        if summary.get("failure_modes", []) != record["failure_modes"]:
+            return "failure_modes differ from the summary's"
+    elif summary is not None or record["success"] or record["failure_modes"] != ["sim_error"]:
+        return "an error with an outcome"
+    recording = record.get("recording")
+    if recording is not None:
+        match = _RECORDING_PATTERN.fullmatch(recording)
+        if match is None or (name is not None and match.group(1) != name):
+            return f"recording {_short(recording)} is not in the run's folder"
+    for key, want in (expected or {}).items():
+        if record.get(key) != want:
+            return (
+                f"not from this campaign: {key} is {_short(record.get(key))}, "
+                f"this campaign's is {_short(want)}"
+            )
+    return None
+
+
+def record_head(
+    spec: ScenarioSpec,
+    seed: int,
+    selector: str | None,
+    run_index: int,
+    index: int,
+    sha256: str | None = None,
+) -> dict:
+    """The fields of run ``run_index``'s record that the campaign fixes before it flies.
+
+    Args:
+        spec: the campaign's scenario.
+        seed: the campaign seed.
+        selector: the selector flown (None: the scenario's own).
+        run_index: the run index.
+        index: the record index (`_plan`).
+        sha256: ``spec.sha256()`` when the caller has it already.
+    """
+    values, terrain_seed = dispersion_values(spec, seed, run_index)
+    return {
+        "schema_version": RECORD_SCHEMA_VERSION,
+        "index": index,
+        "run_index": run_index,
+        "selector": selector or spec.hda.selector,
+        "campaign_seed": int(seed),
+        "scenario_sha256": sha256 or spec.sha256(),
+        "run_seed": {"seed": int(seed), "run_index": run_index, "terrain_seed": terrain_seed},
+        "dispersion": values,
+        "hda_latency_measured": spec.hda.latency_s is None and "hda_latency_s" not in values,
+    }
+
+
+def _flown_again(record: dict, retry_errors: bool) -> bool:
+    """Whether a valid record's run is flown again on resume (module docstring)."""
+    if record["error"] is None:
+        return False
+    return retry_errors or record.get("error_class") != "run"
+
+
 # --------------------------------------------------------------------------- files
-
-
 def run_name(selector: str | None, run_index: int) -> str:
     """File stem of a run's record: ``<run_index>`` or ``<selector>-<run_index>``."""
     return f"{run_index}" if selector is None else f"{selector}-{run_index}"
 
 
-def _read_json(path: Path) -> dict | None:
+def campaign_folder_name(scenario_name: str) -> str:
+    """The default campaign folder's name, ``mc-<slug>``, safe for any scenario name.
+
+    The slug keeps ``[A-Za-z0-9_.-]`` (any other run of characters becomes one ``_``),
+    never holds ``..``, starts and ends with a letter or digit, and is at most 64
+    characters; an empty one is ``scenario``. It holds no path separator, so the folder
+    stays where it is put (``out/``).
+    """
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", scenario_name)
+    slug = re.sub(r"\.{2,}", ".", slug).strip("._-")
+    slug = slug[:_SLUG_MAX_CHARS].strip("._-")
+    return f"mc-{slug or 'scenario'}"
+
+
+def _read_json(path: Path):
+    """A file's JSON value; None when it cannot be read or parsed."""
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
 
 
-def _plan(n_runs: int, selectors: tuple[str, ...] | None) -> list[tuple[str | None, int, int]]:
-    """(selector, run_index, record index), run-major so a partial campaign stays paired."""
+def _plan(n_runs: int, selectors: tuple[str, ...] | None) -> Iterator[tuple[str | None, int, int]]:
+    """(selector, run_index, record index), run-major so a partial campaign stays paired.
+
+    A generator: a campaign's plan is never held in memory.
+    """
     if selectors is None:
-        return [(None, i, i) for i in range(n_runs)]
-    return [(s, i, k * n_runs + i) for i in range(n_runs) for k, s in enumerate(selectors)]
+        yield from ((None, i, i) for i in range(n_runs))
+        return
+    for i in range(n_runs):
+        for k, s in enumerate(selectors):
+            yield s, i, k * n_runs + i
 
 
-def load_campaign(out_dir: str | Path) -> tuple[dict, list[dict]]:
-    """Read a campaign folder: its ``campaign.json`` and the records of its planned runs.
+_RUN_INDEX = re.compile(r"0|[1-9][0-9]*")
+
+
+def _parse_name(stem: str, n_runs: int, selectors: tuple[str, ...] | None):
+    """(selector, run_index, index, selector position) of a planned run's file stem, or None."""
+    if selectors is None:
+        selector, digits = None, stem
+    else:
+        selector, sep, digits = stem.rpartition("-")
+        if not sep or selector not in selectors:
+            return None
+    if not _RUN_INDEX.fullmatch(digits) or int(digits) >= n_runs:
+        return None
+    run_index = int(digits)
+    position = 0 if selectors is None else selectors.index(selector)
+    return selector, run_index, position * n_runs + run_index, position
+
+
+def _present(runs_dir: Path, n_runs: int, selectors: tuple[str, ...] | None) -> list[tuple]:
+    """The planned runs that have a record file: (selector, run_index, index, path), in plan order.
+
+    Costs memory for the files present only.
+    """
+    found = []
+    try:
+        entries = os.scandir(runs_dir)
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    with entries:
+        for entry in entries:
+            if entry.name.startswith(".") or not entry.name.endswith(".json"):
+                continue
+            parsed = _parse_name(entry.name[: -len(".json")], n_runs, selectors)
+            if parsed is not None:
+                selector, run_index, index, position = parsed
+                found.append(((run_index, position), selector, run_index, index, Path(entry.path)))
+    found.sort(key=lambda item: item[0])
+    return [item[1:] for item in found]
+
+
+def _meta_problem(meta) -> str | None:
+    if not isinstance(meta, dict):
+        return "missing, unreadable or not a JSON object"
+    for key, types in (
+        ("n_runs", (int,)),
+        ("seed", (int,)),
+        ("scenario_sha256", (str,)),
+        ("selectors", (list, _NONE)),
+    ):
+        if not _is(meta.get(key, ...), types):
+            return f"{key} missing or of the wrong type"
+    if meta["selectors"] is not None and not all(s in SELECTORS for s in meta["selectors"]):
+        return "selectors holds an unknown selector"
+    return None
+
+
+def _read_meta(out_dir: Path) -> dict:
+    path = out_dir / "campaign.json"
+    meta = _read_json(path)
+    problem = _meta_problem(meta)
+    if problem is not None:
+        raise InputError(str(path), "", f"no campaign here: {problem}")
+    return meta
+
+
+def _meta_spec(meta: dict) -> ScenarioSpec | None:
+    """The campaign's scenario from its ``campaign.json``; None when it cannot be rebuilt."""
+    try:
+        spec = ScenarioSpec.model_validate(meta.get("scenario"))
+    except (ValidationError, TypeError, ValueError):
+        return None
+    return spec if spec.sha256() == meta["scenario_sha256"] else None
+
+
+def _expected(spec: ScenarioSpec | None, meta: dict, selector, run_index: int, index: int) -> dict:
+    """The record head a run of this campaign must have (less without the scenario)."""
+    if spec is not None:
+        return record_head(spec, meta["seed"], selector, run_index, index, meta["scenario_sha256"])
+    expected = {
+        "index": index,
+        "run_index": run_index,
+        "campaign_seed": meta["seed"],
+        "scenario_sha256": meta["scenario_sha256"],
+    }
+    if selector is not None:
+        expected["selector"] = selector
+    return expected
+
+
+def load_campaign(out_dir: str | Path, spec: ScenarioSpec | None = None) -> tuple[dict, list[dict]]:
+    """Read a campaign folder: its ``campaign.json`` and the valid records of its planned runs.
+
+    Records that fail `record_problem` against the campaign are left out. Costs memory
+    for the records present only.
+
+    Args:
+        out_dir: the campaign folder.
+        spec: the campaign's scenario (default: rebuilt from ``campaign.json``); it lets
+            the dispersed values and run seeds of each record be checked too.
 
     Returns:
-        (meta, records): records in plan order, only those that exist.
+        (meta, records): records in plan order, only those that exist and are valid.
 
     Raises:
         InputError: when ``out_dir`` holds no campaign.
     """
     out_dir = Path(out_dir)
-    meta = _read_json(out_dir / "campaign.json")
-    if meta is None:
-        raise InputError(
-            str(out_dir / "campaign.json"), "", "no campaign here (missing or unreadable)"
-        )
-    selectors = tuple(meta["selectors"]) if meta.get("selectors") is not None else None
+    meta = _read_meta(out_dir)
+    if spec is None:
+        spec = _meta_spec(meta)
+    selectors = tuple(meta["selectors"]) if meta["selectors"] is not None else None
     records = []
-    for selector, run_index, _ in _plan(meta["n_runs"], selectors):
-        record = _read_json(out_dir / "runs" / f"{run_name(selector, run_index)}.json")
-        if record is not None:
+    for selector, run_index, index, path in _present(out_dir / "runs", meta["n_runs"], selectors):
+        record = _read_json(path)
+        expected = _expected(spec, meta, selector, run_index, index)
+        if record_problem(record, expected, run_name(selector, run_index)) is None:
             records.append(record)
     return meta, records
 
@@ -422,9 +844,13 @@ def _check_meta(out_dir: Path, meta: dict) -> bool:
         InputError: naming ``campaign.json`` and the key that differs.
     """
     path = out_dir / "campaign.json"
-    old = _read_json(path) if path.exists() else None
-    if old is None:
+    if not path.exists():
         return True
+    old = _read_json(path)
+    if _meta_problem(old) is not None:
+        raise InputError(
+            str(path), "", "this folder holds something that is not a campaign; use another"
+        )
     if old.get("scenario_sha256") != meta["scenario_sha256"]:
         raise InputError(
             str(path),
@@ -443,6 +869,129 @@ def _check_meta(out_dir: Path, meta: dict) -> bool:
             )
     # n_runs may change between sessions: the campaign then grows, or reports its first n.
     return old != meta
+
+
+# --------------------------------------------------------------------------- lock
+def _holder(path: Path) -> str:
+    """Who holds a campaign lock, from the lock file (best effort)."""
+    info = _read_json(path)
+    if not isinstance(info, dict):
+        return "another process"
+    return f"pid {info.get('pid')} on host {info.get('host')} since {info.get('started')}"
+
+
+@contextmanager
+def campaign_lock(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir/.lock`` (an exclusive ``flock``) for the life of the block.
+
+    The lock file names the holder (JSON: ``pid``, ``host``, ``started``). The lock is
+    the kernel's: it goes when the holder's process ends, however it ends.
+
+    Raises:
+        InputError: when another process holds it (one line naming the holder).
+    """
+    path = Path(out_dir) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+    except OSError as e:
+        raise InputError(str(path), "", f"cannot open the lock: {e.strerror or e}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(
+                str(path),
+                "",
+                f"this campaign folder is in use by {_holder(path)}; "
+                "wait for it to end or use another --out",
+            ) from None
+        holder = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": datetime.now(UTC).isoformat(timespec="seconds"),
+        }
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+    finally:
+        os.close(fd)
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM as `CampaignInterrupted`, held back inside `critical` sections.
+
+    The first signal raises (at once, or when the critical section it came in ends);
+    later ones are ignored while the campaign cleans up.
+    """
+
+    def __init__(self):
+        self.pending: int | None = None
+        self.depth = 0
+
+    def handle(self, signum, frame) -> None:
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        if self.depth:
+            self.pending = signum
+            return
+        raise CampaignInterrupted(signum)
+
+    @contextmanager
+    def critical(self) -> Iterator[None]:
+        """A block that a stop signal never cuts in two (starting a worker, keeping a run)."""
+        self.depth += 1
+        try:
+            yield
+        finally:
+            self.depth -= 1
+        if not self.depth and self.pending is not None:
+            raise CampaignInterrupted(self.pending)
+
+
+@contextmanager
+def _stop_on_signals() -> Iterator[_StopSignals]:
+    """Install `_StopSignals` for SIGINT and SIGTERM (main thread only)."""
+    stop = _StopSignals()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {s: signal.signal(s, stop.handle) for s in STOP_SIGNALS}
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+
+
+def remove_temps(out_dir: Path) -> None:
+    """Remove the temporary files and attempt folders in a campaign folder.
+
+    Call it holding the folder's lock: then none of them belongs to a live campaign.
+    """
+    out_dir = Path(out_dir)
+    patterns = [
+        (out_dir / "runs", f".*{TMP_SUFFIX}"),
+        *((out_dir, f".{name}.*{TMP_SUFFIX}") for name in ("campaign.json", "results.parquet")),
+        (out_dir, f".report.html.*{TMP_SUFFIX}"),
+    ]
+    for folder, pattern in patterns:
+        for tmp in folder.glob(pattern):
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
+
+
+def _move_aside(path: Path, problem: str, noted: int) -> None:
+    """Move an invalid record to ``runs/.invalid/`` and say so (the first few times)."""
+    invalid = path.parent / INVALID_DIR
+    invalid.mkdir(exist_ok=True)
+    os.replace(path, invalid / f"{path.name}.{time.time_ns()}")
+    if noted < _INVALID_NOTES:
+        _note(f"{path}: invalid record ({problem}); moved to {invalid}/, its run is flown again")
 
 
 # --------------------------------------------------------------------------- rows
@@ -615,14 +1164,20 @@ class _Progress:
     """A rich progress bar with a steady ETA and running success rates.
 
     Silent when off or when stderr is not a terminal.
+
+    Args:
+        counts: selector -> [successes, runs] of the records already there.
     """
 
-    def __init__(self, enabled: bool, total: int, done: list[dict], selectors, parallel: int):
+    def __init__(self, enabled: bool, total: int, counts: dict, selectors, parallel: int):
         self.selectors = selectors
         self.counts = {s: [0, 0] for s in selectors}  # selector -> [successes, runs]
-        for r in done:
-            self._count(r)
-        self.eta = Eta(total - len(done), parallel, time.monotonic())
+        for s, (k, n) in counts.items():
+            c = self.counts.setdefault(s, [0, 0])
+            c[0] += k
+            c[1] += n
+        done = sum(n for _, n in counts.values())
+        self.eta = Eta(total - done, parallel, time.monotonic())
         self.bar = None
         if enabled and sys.stderr.isatty():
             from rich.console import Console
@@ -653,9 +1208,7 @@ class _Progress:
                 TextColumn("{task.fields[rates]}"),
                 console=Console(file=sys.stderr),
             )
-            self.task = self.bar.add_task(
-                "runs", total=total, completed=len(done), rates=self._rates()
-            )
+            self.task = self.bar.add_task("runs", total=total, completed=done, rates=self._rates())
             self.bar.start()
 
     def _count(self, record):
@@ -680,40 +1233,228 @@ class _Progress:
 
 def _worker_died_record(task: dict, exc: BaseException) -> dict:
     record = copy.deepcopy(task["record"])
-    record.update(
-        success=False,
-        failure_modes=["sim_error"],
-        summary=None,
-        error=f"worker process died: {exc!r}",
-        wall_s=None,
-        recording=None,
-    )
+    _failed(record, "infrastructure", f"worker process died: {exc!r}")
+    record.update(wall_s=None, recording=None)
     return record
 
 
-def _age_s(path: Path, now_s: float) -> float:
-    """Seconds since ``path`` (a file, or a folder and what it holds) last changed."""
-    paths = [path, *path.iterdir()] if path.is_dir() else [path]
-    return now_s - max(p.stat().st_mtime for p in paths)
+class _InputErrorStop:
+    """Stops a campaign whose first ``runs`` runs all fail with one input error."""
+
+    def __init__(self, runs: int):
+        self.runs = runs
+        self.errors: list[str | None] = []
+
+    def check(self, record: dict) -> None:
+        if len(self.errors) >= self.runs:
+            return
+        self.errors.append(record["error"] if record.get("error_class") == "input" else None)
+        first = self.errors[0]
+        if len(self.errors) == self.runs and first is not None:
+            if all(e == first for e in self.errors):
+                raise RunsInputError(first.splitlines()[0], self.runs)
 
 
-def remove_stale_temps(runs_dir: Path, max_age_s: float = _STALE_TEMP_AGE_S) -> None:
-    """Remove temporary files and attempt folders left by killed campaigns.
+def _make_task(
+    spec: ScenarioSpec,
+    sha256: str,
+    seed: int,
+    selector: str | None,
+    run_index: int,
+    index: int,
+    run_fn: str,
+    runs_dir: Path,
+    mode: str,
+) -> dict:
+    """What a worker needs to fly one run (`execute_run`), drawn when it is queued.
 
-    Only those untouched for ``max_age_s``: a campaign running at the same time on the
-    same folder keeps its own.
+    A run whose dispersed values the spec does not allow gets its ``input`` error
+    record at once (``failed``) instead of a ``run_spec``.
     """
-    now_s = time.time()
-    for tmp in runs_dir.glob(f".*{TMP_SUFFIX}"):
-        try:
-            if _age_s(tmp, now_s) < max_age_s:
+    name = run_name(selector, run_index)
+    head = record_head(spec, seed, selector, run_index, index, sha256)
+    run_dir = runs_dir / name
+    task = {
+        "name": name,
+        "record": head,
+        "run_fn": run_fn,
+        "run_dir": str(run_dir),
+        "attempt_dir": str(temp_name(run_dir)) if mode != "none" else None,
+        "terrain_seed": head["run_seed"]["terrain_seed"],
+        "truth": truth_of(spec, head["dispersion"]),
+    }
+    try:
+        run_spec = apply_dispersion(spec, seed, head["dispersion"], f"run {run_index}")
+    except InputError as e:
+        failed = copy.deepcopy(head)
+        _failed(failed, "input", str(e))
+        failed.update(wall_s=None, recording=None)
+        task["failed"] = failed
+        return task
+    if selector is not None:
+        run_spec = updated(run_spec, {"hda": {"selector": selector}}, "--selectors")
+    task["run_spec"] = run_spec.model_dump(mode="json")
+    return task
+
+
+def _fresh_attempt(task: dict) -> dict:
+    """The task with a new attempt folder (the old one, a dead worker's, removed)."""
+    if not task.get("attempt_dir"):
+        return task
+    shutil.rmtree(task["attempt_dir"], ignore_errors=True)
+    return {**task, "attempt_dir": str(temp_name(Path(task["run_dir"])))}
+
+
+def _drain(executor, tasks: Iterator[dict], depth, finish, lost: list, critical) -> bool:
+    """Fly tasks on ``executor``, at most ``depth()`` queued at once; True when it broke.
+
+    ``depth`` is asked again whenever runs end (a dask cluster may grow).
+
+    Runs whose future failed (their worker died) go to ``lost`` with the exception. A
+    broken local pool fails every run it held; then no more are submitted to it.
+    Submitting (which may start a worker) is a ``critical`` section, except in-process,
+    where submitting flies the run.
+    """
+    in_flight: dict[cf.Future, dict] = {}
+    broken = False
+    in_process = isinstance(executor, InProcessExecutor)
+    while True:
+        most = depth()
+        while not broken and len(in_flight) < most:
+            task = next(tasks, None)
+            if task is None:
+                break
+            if "failed" in task:
+                finish(task, task["failed"])
                 continue
-            if tmp.is_dir():
-                shutil.rmtree(tmp)
-            else:
-                tmp.unlink()
-        except FileNotFoundError:  # its campaign finished it meanwhile
+            try:
+                with contextlib.nullcontext() if in_process else critical():
+                    in_flight[executor.submit(execute_run, task)] = task
+            except cf.BrokenExecutor as e:
+                lost.append((task, e))
+                broken = True
+        if not in_flight:
+            return broken
+        done, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
+        for future in done:
+            task = in_flight.pop(future)
+            try:
+                record = future.result()
+            except Exception as e:  # noqa: BLE001 - the worker died, not the run
+                broken = broken or isinstance(e, cf.BrokenExecutor)
+                lost.append((task, e))
+                continue
+            finish(task, record)
+
+
+def _fly(tasks: Iterator[dict], finish, workers: int, scheduler, dask_local, critical) -> None:
+    """Fly every task, each record handed to ``finish(task, record)`` as its run ends.
+
+    ``critical`` makes a block that stop signals do not cut (`_StopSignals.critical`).
+    """
+    lost: list[tuple[dict, BaseException]] = []
+    while True:
+        with make_executor(workers, scheduler, dask_local) as executor:
+
+            def depth(executor=executor):
+                return 2 * worker_slots(executor, dask_local or workers)
+
+            if not _drain(executor, tasks, depth, finish, lost, critical):
+                break
+    # A dying local worker breaks the whole pool, failing innocent queued runs too:
+    # fly each lost run again alone, so only the run that kills its worker is blamed.
+    # (dask retries a task on a fresh worker itself and fails only the guilty one.)
+    for task, exc in lost:
+        if scheduler or dask_local or workers == 0:
+            finish(task, _worker_died_record(task, exc))
             continue
+        task = _fresh_attempt(task)
+        with make_executor(workers=1) as executor:
+            try:
+                with critical():
+                    future = executor.submit(execute_run, task)
+                record = future.result()
+            except Exception as e:  # noqa: BLE001
+                record = _worker_died_record(task, e)
+        finish(task, record)
+
+
+def _resume(
+    runs_dir: Path,
+    spec: ScenarioSpec,
+    meta: dict,
+    selectors: tuple[str, ...] | None,
+    retry_errors: bool,
+) -> tuple[set[str], dict]:
+    """Check the records there: the runs to skip, and their success counts per selector.
+
+    Invalid records are moved aside (`_move_aside`); runs whose record says they are to
+    be flown again (`_flown_again`) are not skipped.
+    """
+    skip: set[str] = set()
+    counts: dict[str, list[int]] = {}
+    invalid = 0
+    for selector, run_index, index, path in _present(runs_dir, meta["n_runs"], selectors):
+        name = run_name(selector, run_index)
+        record = _read_json(path)
+        problem = record_problem(record, _expected(spec, meta, selector, run_index, index), name)
+        if problem is not None:
+            _move_aside(path, problem, invalid)
+            invalid += 1
+            continue
+        if _flown_again(record, retry_errors):
+            continue
+        skip.add(name)
+        c = counts.setdefault(record["selector"], [0, 0])
+        c[0] += record["success"]
+        c[1] += 1
+    if invalid > _INVALID_NOTES:
+        _note(f"{invalid} invalid records in all moved to {runs_dir / INVALID_DIR}/")
+    return skip, counts
+
+
+def _capped(option: str, value: int | None) -> int | None:
+    """``value`` at most the CPU count (`usable_cpus`); says so on stderr when it caps."""
+    cpus = usable_cpus()
+    if value is not None and value > cpus:
+        _note(f"{option} {value} capped at {cpus}, the CPU count")
+        return cpus
+    return value
+
+
+def preflight(
+    spec: ScenarioSpec,
+    n_runs: int,
+    seed: int,
+    selectors: Iterable[str] | None = None,
+    run_fn: str = DEFAULT_RUN_FN,
+    scenario_file: str | None = None,
+) -> None:
+    """Check what a campaign's runs will load, before anything is written.
+
+    The dispersions (reversed ranges, each uniform range at both ends, the draws of the
+    first `PREFLIGHT_RUNS` runs), the files the scenario names (DEM, and whatever
+    `sim.scenario.check_files` checks), the run function, and, when the HDA flies, its
+    selector, built once (which loads its model).
+
+    Args:
+        scenario_file: names the scenario in errors (default: the scenario's name).
+
+    Raises:
+        InputError: one line naming the file and the key.
+    """
+    check_dispersion_ranges(spec)
+    for index in range(min(n_runs, PREFLIGHT_RUNS)):
+        sample_run(spec, seed, index)
+    check_files(spec, scenario_file or spec.name)
+    resolve_run_fn(run_fn)
+    if "hda" in (tuple(selectors) if selectors is not None else (spec.hda.selector,)):
+        from sim.selectors import HdaSelector  # local: the flight software, only when it flies
+
+        hda_spec = spec
+        if spec.hda.selector != "hda":
+            hda_spec = updated(spec, {"hda": {"selector": "hda"}}, "--selectors")
+        HdaSelector(hda_spec)
 
 
 def run_campaign(
@@ -729,19 +1470,25 @@ def run_campaign(
     progress: bool = True,
     report: bool = True,
     record: str = "failures",
+    retry_errors: bool = False,
+    scenario_file: str | None = None,
 ) -> CampaignResult:
     """Run (or resume) a Monte Carlo campaign into ``out_dir``.
 
-    Bad input raises before anything is written.
+    Bad input raises before anything is written (`preflight`). The folder is locked for
+    the campaign's life (`campaign_lock`); SIGINT and SIGTERM stop it cleanly
+    (`CampaignInterrupted`).
 
     Args:
         spec: the scenario; its ``dispersions`` section says what varies.
-        n_runs: runs per selector.
+        n_runs: runs per selector (1 to `MAX_RUNS`).
         seed: the campaign seed (run ``i`` is seeded from ``(seed, i)``).
         out_dir: the campaign folder (created; resumed when it holds this campaign).
-        workers: local worker processes (0: in this process, for debugging).
+        workers: local worker processes (0: in this process, for debugging); at most
+            the CPU count.
         scheduler: a dask scheduler address (``tcp://HOST:PORT``) instead of local workers.
-        dask_local: run on a loopback dask LocalCluster of this many workers instead.
+        dask_local: run on a loopback dask LocalCluster of this many workers instead
+            (at most the CPU count).
         selectors: e.g. ``['ils', 'oracle', 'hda']`` to fly the same runs under each
             (sets ``hda.selector``); None flies the scenario's own selector.
         run_fn: ``"module:function"`` flying one run, called as
@@ -750,18 +1497,26 @@ def run_campaign(
         report: write ``report.html`` at the end.
         record: which recordings to keep (`RECORD_MODES`): ``failures`` (failed runs
             only), ``all``, or ``none`` (``run_fn`` gets ``out_dir=None``).
+        retry_errors: fly again every run recorded as ``sim_error``, those of class
+            ``run`` too.
+        scenario_file: names the scenario in pre-flight errors.
 
     Returns:
         The campaign's records (all planned runs) and its success table.
 
     Raises:
-        InputError: bad arguments, impossible dispersions, an unimportable ``run_fn``, or
-            an ``out_dir`` that holds a different campaign.
+        InputError: bad arguments or input files, impossible dispersions, an
+            unimportable ``run_fn``, an ``out_dir`` that holds a different campaign or
+            is in use, or first runs that all fail with the same input error
+            (`RunsInputError`).
+        CampaignInterrupted: on SIGINT or SIGTERM.
     """
-    if n_runs < 1:
-        raise InputError("-n", "n_runs", f"must be at least 1, got {n_runs}")
+    if not 1 <= n_runs <= MAX_RUNS:
+        raise InputError("-n", "n_runs", f"must be from 1 to {MAX_RUNS}, got {n_runs}")
     if seed < 0:
         raise InputError("--seed", "seed", f"must be at least 0, got {seed}")
+    if workers < 0:
+        raise InputError("--workers", "workers", f"must be at least 0, got {workers}")
     if record not in RECORD_MODES:
         raise InputError("--record", record, f"want one of {', '.join(RECORD_MODES)}")
     if selectors is not None:
@@ -771,123 +1526,91 @@ def run_campaign(
             raise InputError(
                 "selectors", ",".join(selectors), f"want distinct names from {', '.join(SELECTORS)}"
             )
-    check_dispersions(spec)
-    resolve_run_fn(run_fn)  # fail here, not once per run in the workers
+    workers = _capped("--workers", workers)
+    dask_local = _capped("--dask-local", dask_local)
+    preflight(spec, n_runs, seed, selectors, run_fn, scenario_file)
     start_s = time.perf_counter()
     out_dir = Path(out_dir)
     runs_dir = out_dir / "runs"
+    sha256 = spec.sha256()
     meta = {
         "schema_version": RECORD_SCHEMA_VERSION,
         "scenario_name": spec.name,
-        "scenario_sha256": spec.sha256(),
+        "scenario_sha256": sha256,
         "n_runs": int(n_runs),
         "seed": int(seed),
         "selectors": list(selectors) if selectors is not None else None,
         "run_fn": run_fn,
         "scenario": spec.model_dump(mode="json"),
     }
-    meta_changed = _check_meta(out_dir, meta)
-
-    # Plan (reading only): the runs already there, and every other run's dispersed
-    # spec, which may still turn out impossible (InputError) before anything is written.
-    done: dict[str, dict] = {}
-    tasks: dict[str, dict] = {}
-    samples: dict[int, tuple] = {}
-    for selector, run_index, index in _plan(n_runs, selectors):
-        name = run_name(selector, run_index)
-        old = _read_json(runs_dir / f"{name}.json")
-        if old is not None and old.get("index") == index:
-            done[name] = old
-            continue
-        if run_index not in samples:
-            samples[run_index] = sample_run(spec, seed, run_index)
-        run_spec, values, terrain_seed = samples[run_index]
-        if selector is not None:
-            run_spec = updated(run_spec, {"hda": {"selector": selector}}, "--selectors")
-        tasks[name] = {
-            "record": {
-                "schema_version": RECORD_SCHEMA_VERSION,
-                "index": index,
-                "run_index": run_index,
-                "selector": run_spec.hda.selector,
-                "campaign_seed": int(seed),
-                "scenario_sha256": spec.sha256(),
-                "run_seed": {
-                    "seed": int(seed),
-                    "run_index": run_index,
-                    "terrain_seed": terrain_seed,
-                },
-                "dispersion": values,
-                "hda_latency_measured": run_spec.hda.latency_s is None,
-            },
-            "run_spec": run_spec.model_dump(mode="json"),
-            "terrain_seed": terrain_seed,
-            "truth": truth_of(spec, values),
-            "run_fn": run_fn,
-            "run_dir": str(runs_dir / name),
-            "record_mode": record,
-        }
-
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    if meta_changed:
-        atomic_write_json(out_dir / "campaign.json", meta)
-    remove_stale_temps(runs_dir)
-
-    resumed_runs = len(done)
-    table_selectors = selectors if selectors is not None else (spec.hda.selector,)
-    parallel = dask_local or (max(1, workers) if not scheduler else 1)
-    bar = _Progress(
-        progress, len(done) + len(tasks), list(done.values()), table_selectors, parallel
-    )
-
-    def finish(name: str, record: dict) -> None:
-        atomic_write_json(runs_dir / f"{name}.json", record)
-        done[name] = record
-        bar.add(record)
-
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(str(out_dir), "", "is not a folder")
+    _check_meta(out_dir, meta)  # reading only: refused before anything is written
+    created = not out_dir.exists()
     try:
-        lost: dict[str, BaseException] = {}
-        if tasks:
-            with make_executor(workers, scheduler, dask_local) as executor:
-                futures = {executor.submit(execute_run, t): name for name, t in tasks.items()}
-                for future in cf.as_completed(futures):
-                    name = futures[future]
-                    try:
-                        finish(name, future.result())
-                    except Exception as e:  # noqa: BLE001 - the worker died, not the run
-                        lost[name] = e
-        # A dying local worker breaks the whole pool, failing innocent queued runs too:
-        # fly each lost run again alone, so only the run that kills its worker is blamed.
-        # (dask retries a task on a fresh worker itself and fails only the guilty one.)
-        for name, exc in lost.items():
-            if scheduler or dask_local or workers == 0:
-                finish(name, _worker_died_record(tasks[name], exc))
-                continue
-            with make_executor(workers=1) as executor:
-                try:
-                    finish(name, executor.submit(execute_run, tasks[name]).result())
-                except Exception as e:  # noqa: BLE001
-                    finish(name, _worker_died_record(tasks[name], e))
-    finally:
-        bar.close()
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(str(out_dir), "", f"cannot make this folder: {e.strerror or e}") from None
+    table_selectors = selectors if selectors is not None else (spec.hda.selector,)
+    planned = n_runs * len(table_selectors)
+    parallel = dask_local or (max(1, workers) if not scheduler else 1)
 
-    meta, records = load_campaign(out_dir)
-    write_parquet(records, out_dir / "results.parquet", meta)
-    result = CampaignResult(
-        out_dir=out_dir,
-        scenario_name=spec.name,
-        n_runs=n_runs,
-        seed=seed,
-        selectors=tuple(table_selectors),
-        records=records,
-        resumed_runs=resumed_runs,
-        wall_s=time.perf_counter() - start_s,
-        table=success_table(records, table_selectors),
-    )
-    if report:
-        from sim.report import write_report
+    with campaign_lock(out_dir), _stop_on_signals() as stop_signals:
+        try:
+            if _check_meta(out_dir, meta):
+                atomic_write_json(out_dir / "campaign.json", meta)
+            runs_dir.mkdir(exist_ok=True)
+            remove_temps(out_dir)
+            skip, counts = _resume(runs_dir, spec, meta, selectors, retry_errors)
+            bar = _Progress(progress, planned, counts, table_selectors, parallel)
+            stop = _InputErrorStop(min(INPUT_ERROR_STOP_RUNS, planned - len(skip)))
 
-        result.report_path = write_report(out_dir)
+            def finish(task: dict, rec: dict) -> None:
+                keep = rec.get("error_class") not in ("input", "infrastructure") and (
+                    record == "all" or (record == "failures" and not rec["success"])
+                )
+                attempt = Path(task["attempt_dir"]) if task.get("attempt_dir") else None
+                with stop_signals.critical():  # the run's folder and its record go together
+                    rec["recording"] = keep_or_drop(attempt, Path(task["run_dir"]), keep)
+                    atomic_write_json(runs_dir / f"{task['name']}.json", rec)
+                bar.add(rec)
+                stop.check(rec)
+
+            tasks = (
+                _make_task(spec, sha256, seed, sel, i, index, run_fn, runs_dir, record)
+                for sel, i, index in _plan(n_runs, selectors)
+                if run_name(sel, i) not in skip
+            )
+            try:
+                _fly(tasks, finish, workers, scheduler, dask_local, stop_signals.critical)
+            finally:
+                bar.close()
+
+            meta, records = load_campaign(out_dir, spec)
+            write_parquet(records, out_dir / "results.parquet", meta)
+            result = CampaignResult(
+                out_dir=out_dir,
+                scenario_name=spec.name,
+                n_runs=n_runs,
+                seed=seed,
+                selectors=tuple(table_selectors),
+                records=records,
+                resumed_runs=len(skip),
+                wall_s=time.perf_counter() - start_s,
+                table=success_table(records, table_selectors),
+            )
+            if report:
+                from sim.report import write_report
+
+                result.report_path = write_report(out_dir)
+        except BaseException as e:
+            remove_temps(out_dir)  # the workers are gone: nothing partial stays
+            if isinstance(e, CampaignInterrupted):
+                e.recorded = len(_present(runs_dir, n_runs, selectors))
+                e.planned = planned
+            elif isinstance(e, InputError) and created:
+                shutil.rmtree(out_dir, ignore_errors=True)  # bad input leaves nothing
+            raise
     return result
 
 

@@ -6,6 +6,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sim.cli import main
+from sim.montecarlo import comparable_record, load_campaign
 
 LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
 
@@ -46,6 +47,29 @@ def test_six_run_benign_campaign(tmp_path, capsys):
     # Rerunning the same command resumes: nothing is flown again, nothing duplicated.
     assert main(args) == 0
     assert len(sorted(out.glob("runs/*.json"))) == 6
+
+
+def test_every_executor_gives_byte_identical_records(tmp_path, capsys):
+    # In-process, local worker processes and dask: one thread per library everywhere,
+    # so the same runs give the same bytes (wall-clock fields aside).
+    pytest.importorskip("distributed", reason="dask.distributed is not installed")
+    tiny = ["--set", "camera.width_px=160", "--set", "camera.height_px=120"]
+    base = ["mc", "run", "scenarios/benign.yaml", *tiny, "-n", "2", "--selectors", "ils"]
+    executors = {
+        "in-process": ["--workers", "0"],
+        "workers-2": ["--workers", "2"],
+        "dask-local-2": ["--dask-local", "2"],
+    }
+    texts = {}
+    for name, how in executors.items():
+        out = tmp_path / name
+        assert main([*base, *how, "--out", str(out)]) == 0
+        _, records = load_campaign(out)
+        assert [r["error"] for r in records] == [None, None]
+        texts[name] = [json.dumps(comparable_record(r), sort_keys=True) for r in records]
+    capsys.readouterr()
+    assert texts["workers-2"] == texts["in-process"]
+    assert texts["dask-local-2"] == texts["in-process"]
 
 
 @pytest.mark.slow

@@ -10,9 +10,12 @@ on ``sys.path`` (pytest puts it there; spawned workers inherit the parent's path
 from __future__ import annotations
 
 import os
+import socket
+import sys
 import time
 from pathlib import Path
 
+from sim.errors import InputError
 from sim.seeding import run_streams
 
 _SUCCESS_PROBABILITY = {"ils": 0.4, "oracle": 0.95, "hda": 0.8}
@@ -94,3 +97,62 @@ def out_dir_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) 
     summary = fast_run(spec, run_index, out_dir, terrain_seed)
     summary["out_dir"] = None if out_dir is None else str(out_dir)
     return summary
+
+
+def short_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """`fast_run` after 0.1 s, so that campaigns can be killed at any point cheaply."""
+    time.sleep(0.1)
+    return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+# Run index -> exception class that `failing_run` raises (set it in-process, workers=0).
+FAILURES: dict[int, type] = {}
+
+
+def failing_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """`fast_run`, except that the runs named in `FAILURES` raise their exception."""
+    if run_index in FAILURES:
+        error = FAILURES[run_index]
+        if error is InputError:
+            raise InputError(
+                "model.onnx", "hda.model_path", f"forced input error of run {run_index}"
+            )
+        raise error(f"forced {error.__name__} of run {run_index}")
+    return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+def input_error_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """Always raises the same `InputError`, as a run with an unusable model file would."""
+    raise InputError("garbage.onnx", "hda.model_path", "cannot load hazard model garbage.onnx")
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.5)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def environment_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """`fast_run`, its summary also telling what the run saw: thread settings, port 8787."""
+    import cv2
+
+    from sim.executors import THREAD_ENV, _openblas_threads
+
+    summary = fast_run(spec, run_index, out_dir, terrain_seed)
+    summary["environment"] = {
+        "port_8787_open": _port_open(8787),
+        "cv2_threads": cv2.getNumThreads(),
+        "openblas_threads": sorted(set(_openblas_threads(None).values())),
+        "env": {name: os.environ.get(name) for name in THREAD_ENV},
+        "numpy_loaded": "numpy" in sys.modules,
+    }
+    return summary
+
+
+def sleepy_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """Marks its attempt folder (``started``), then sleeps for a minute: a long run."""
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / "started").write_text(str(os.getpid()))
+    time.sleep(60.0)
+    return fast_run(spec, run_index, out_dir, terrain_seed)

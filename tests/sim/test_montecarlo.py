@@ -4,11 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import sys
-import textwrap
-import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -21,12 +16,10 @@ from sim.montecarlo import (
     bench_mc,
     comparable_record,
     eta_s,
-    execute_run,
     format_eta,
     format_summary,
-    load_campaign,
     package_version,
-    remove_stale_temps,
+    remove_temps,
     run_campaign,
     sample_run,
     truth_of,
@@ -263,71 +256,6 @@ def test_resuming_into_another_scenarios_folder_is_refused(spec, tmp_path):
         run_campaign(spec, 2, 1, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False)
 
 
-def test_killed_campaign_resumes_to_the_same_records(spec, tmp_path):
-    n_runs, seed = 8, 3
-    out = tmp_path / "killed"
-    script = textwrap.dedent(
-        f"""
-        import sys
-        sys.path[:0] = [{str(REPO)!r}, {str(HERE)!r}]
-        from sim.montecarlo import run_campaign
-        from sim.scenario import load_scenario
-        if __name__ == "__main__":
-            spec = load_scenario(None, {["name=mc-test", *DISPERSED]!r})
-            run_campaign(spec, {n_runs}, {seed}, {str(out)!r}, workers=2,
-                         run_fn="fake_runs:slow_run", progress=False)
-        """
-    )
-    proc = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (out / "runs").is_dir() and len(_run_files(out)) >= 2:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the campaign ended before it could be killed"
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        try:  # its orphaned pool workers, in the session this test started
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    partial = _run_files(out)
-    assert 2 <= len(partial) < n_runs
-    assert not (out / "results.parquet").exists()
-
-    resumed = run_campaign(
-        spec,
-        n_runs,
-        seed,
-        out,
-        workers=2,
-        run_fn="fake_runs:slow_run",
-        progress=False,
-        report=False,
-    )
-    assert resumed.resumed_runs == len(partial)
-    assert _run_files(out) == sorted(f"{i}.json" for i in range(n_runs))
-    assert [r["index"] for r in resumed.records] == list(range(n_runs))
-    assert pq.read_table(out / "results.parquet").num_rows == n_runs
-
-    # An uninterrupted campaign (in-process here) gives the same records.
-    whole = run_campaign(
-        spec,
-        n_runs,
-        seed,
-        tmp_path / "whole",
-        workers=0,
-        run_fn="fake_runs:fast_run",
-        progress=False,
-        report=False,
-    )
-    assert _comparable(resumed.records) == _comparable(whole.records)
-    _, on_disk = load_campaign(out)
-    assert _comparable(on_disk) == _comparable(resumed.records)
-
-
 def test_dask_local_cluster_gives_the_same_records_as_local_processes(spec, tmp_path):
     pytest.importorskip(
         "distributed", reason="dask.distributed is not installed (pip install -e '.[dask]')"
@@ -443,10 +371,10 @@ def test_record_all_keeps_every_recording_and_none_records_nothing(spec, tmp_pat
 
 
 def test_each_attempt_flies_into_its_own_folder(spec, tmp_path):
-    # Two campaigns resumed at once on one folder may fly the same run: their attempts
-    # must not share a file (a fixed run.rrd.partial did).
+    # Every attempt of a run gets a fresh hidden folder; the campaign process makes the
+    # kept one the run's folder and removes the others.
     out = tmp_path / "mc"
-    result = run_campaign(
+    first = run_campaign(
         spec,
         1,
         0,
@@ -457,38 +385,52 @@ def test_each_attempt_flies_into_its_own_folder(spec, tmp_path):
         report=False,
         record="all",
     )
-    task = {
-        "record": {
-            k: v for k, v in result.records[0].items() if k in ("index", "run_index", "selector")
-        },
-        "run_spec": spec.model_dump(mode="json"),
-        "terrain_seed": None,
-        "run_fn": "fake_runs:out_dir_run",
-        "run_dir": str(out / "runs" / "0"),
-        "record_mode": "all",
-    }
-    given = [execute_run(task)["summary"]["out_dir"] for _ in range(2)]
-    given.append(result.records[0]["summary"]["out_dir"])
-    assert len(set(given)) == 3
+    again = run_campaign(
+        spec,
+        1,
+        0,
+        out,
+        workers=0,
+        run_fn="fake_runs:out_dir_run",
+        progress=False,
+        report=False,
+        record="all",
+        retry_errors=True,
+    )
+    assert again.resumed_runs == 1  # a run that completed is never flown again
+    (out / "runs" / "0.json").unlink()
+    third = run_campaign(
+        spec,
+        1,
+        0,
+        out,
+        workers=0,
+        run_fn="fake_runs:out_dir_run",
+        progress=False,
+        report=False,
+        record="all",
+    )
+    given = [r.records[0]["summary"]["out_dir"] for r in (first, third)]
+    assert len(set(given)) == 2
     for d in map(Path, given):
         assert d.parent == out / "runs" and d.name.startswith(".0.") and d.name.endswith(".tmp")
-        assert not d.exists()  # became runs/0 (the last one kept) or was removed
+        assert not d.exists()  # became runs/0 or was removed
     assert (out / "runs" / "0" / "run.rrd").is_file()
+    assert third.records[0]["recording"] == "runs/0/run.rrd"
 
 
-def test_stale_temporaries_are_removed_and_fresh_ones_kept(tmp_path):
-    stale_file, fresh_file = tmp_path / ".1.json.ab.tmp", tmp_path / ".2.json.cd.tmp"
-    stale_dir, fresh_dir = tmp_path / ".3.ef.tmp", tmp_path / ".4.gh.tmp"
-    for f in (stale_file, fresh_file):
+def test_temporaries_are_removed(tmp_path):
+    (tmp_path / "runs").mkdir()
+    temps = [tmp_path / "runs" / ".1.json.ab.tmp", tmp_path / ".campaign.json.cd.tmp"]
+    folder = tmp_path / "runs" / ".3.ef.tmp"
+    keep = [tmp_path / "runs" / "1.json", tmp_path / "campaign.json", tmp_path / "notes.tmp"]
+    for f in temps + keep:
         f.write_text("x")
-    for d in (stale_dir, fresh_dir):
-        d.mkdir()
-        (d / "run.rrd.partial").write_text("x")
-    old_s = time.time() - 2 * 3600
-    for p in (stale_file, stale_dir, stale_dir / "run.rrd.partial"):
-        os.utime(p, (old_s, old_s))
-    remove_stale_temps(tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [fresh_file.name, fresh_dir.name]
+    folder.mkdir()
+    (folder / "run.rrd").write_text("x")
+    remove_temps(tmp_path)
+    assert sorted(p for p in tmp_path.rglob("*") if p.is_file()) == sorted(keep)
+    assert not folder.exists()
 
 
 # --------------------------------------------------------------------------- outputs
@@ -540,7 +482,9 @@ def test_outputs_get_the_usual_permissions(spec, tmp_path, umask):
     ]
     files += list(out.glob("runs/*.json"))
     assert {f.name: f.stat().st_mode & 0o777 for f in files} == {f.name: want for f in files}
-    assert not [p for p in tmp_path.rglob(".*")]  # no temporaries left
+    # No temporaries left; the lock file stays (empty: no holder).
+    assert [p.relative_to(tmp_path) for p in tmp_path.rglob(".*")] == [Path("mc/.lock")]
+    assert (out / ".lock").read_text() == ""
 
 
 def test_a_dispersion_impossible_at_sampling_writes_nothing(tmp_path):
