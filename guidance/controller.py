@@ -17,6 +17,14 @@ state keep the last valid plan while it is still valid ('last_plan'), else fly a
 safe policy ('vertical_descent': null the horizontal velocity and descend where it is;
 'hover_hold': upright, thrust for the weight, when the state itself is unusable). Each
 event is recorded in `fallbacks` as (t_s, name, reason).
+
+Re-planning is bounded: after ``max_infeasible_replans`` infeasible re-plans in a row
+(until a new target), or once the re-plans of the run have taken ``replan_budget_s`` of
+solver wall time, no more re-plans are made and the controller flies the last plan
+while it is valid, then the vertical descent (each solve is itself capped by
+``PlannerConfig.max_solve_s``). A vehicle that cannot follow any plan (a thrust fault)
+so ends in a named outcome within seconds, not hundreds of re-plans of up to seconds
+each. Normal runs never reach either bound (nominal.yaml: 64 re-plans, 1 s in all).
 """
 
 from __future__ import annotations
@@ -49,6 +57,10 @@ class Controller:
             farther than this from it.
         descent_rate_mps: vertical speed of the 'vertical_descent' fallback above the
             gate height (v_td below it).
+        max_infeasible_replans: infeasible re-plans in a row after which re-planning
+            stops until the next target.
+        replan_budget_s: solver wall time of all re-plans of the run after which
+            re-planning stops for good, s.
     """
 
     def __init__(
@@ -62,6 +74,8 @@ class Controller:
         min_replan_tf_s: float = 4.0,
         plan_tolerance_m: float = 25.0,
         descent_rate_mps: float = 2.0,
+        max_infeasible_replans: int = 5,
+        replan_budget_s: float = 8.0,
     ):
         self.vehicle = vehicle or (planner.vehicle if planner else VehicleParams())
         self.planner = planner or DivertPlanner(self.vehicle, planner_config)
@@ -72,6 +86,8 @@ class Controller:
         self.min_replan_tf_s = min_replan_tf_s
         self.plan_tolerance_m = plan_tolerance_m
         self.descent_rate_mps = descent_rate_mps
+        self.max_infeasible_replans = max_infeasible_replans
+        self.replan_budget_s = replan_budget_s
         self.target_W: np.ndarray | None = None
         self.plan: Plan | None = None
         self.mode = "powered_descent"
@@ -84,12 +100,18 @@ class Controller:
         self._t_terminal_s: float | None = None  # last terminal-phase step time
         self._vz_integral = 0.0
         self._force_failure = False  # test hook: make every re-plan fail
+        self._infeasible_in_a_row = 0
+        self._replan_wall_s = 0.0  # solver wall time of the run's re-plans
+        self._replan_stopped: str | None = None  # why re-planning stopped, if it did
 
     # ------------------------------------------------------------------ public API
     def set_target(self, target_W) -> None:
         """Set the touchdown point of the centre of mass in W; re-plans at the next step."""
         self.target_W = np.asarray(target_W, float).reshape(3)
         self._t_last_replan_s = -math.inf
+        if self._infeasible_in_a_row >= self.max_infeasible_replans:
+            self._replan_stopped = None  # a new target is a new problem (not a new budget)
+        self._infeasible_in_a_row = 0
         if self.mode == "terminal":
             self.mode = "powered_descent"
 
@@ -157,7 +179,10 @@ class Controller:
         return self._fallback_cmd(nav, "vertical_descent", reason)
 
     def _maybe_replan(self, nav: NavState) -> str | None:
-        """Re-plan when due; returns why the re-plan could not be used, or None."""
+        """Re-plan when due; returns why the re-plan could not be used (or why
+        re-planning has stopped), or None."""
+        if self._replan_stopped is not None:
+            return self._replan_stopped
         if nav.t_s - self._t_last_replan_s < self.replan_period_s - 1e-9:
             return None
         if self.plan is not None and self.plan.ok:
@@ -173,8 +198,10 @@ class Controller:
             self.replans += 1
             self.solve_times_s.append(plan.solve_s)
             self.max_solve_s = max(self.max_solve_s, plan.solve_s)
+            self._replan_wall_s += plan.solve_s
             why = f"re-plan {plan.status}: {plan.message}"
         if plan is not None and plan.ok:
+            self._infeasible_in_a_row = 0
             if plan.status == "min_error" and (
                 self.plan is None or self.plan.status != "min_error"
             ):
@@ -184,10 +211,32 @@ class Controller:
                     f"target out of reach, lands {plan.landing_error_m:.1f} m from it",
                 )
             self.plan = plan
+            self._check_replan_budget(nav)
             return None
+        self._infeasible_in_a_row += 1
         fallback = "last_plan" if self._plan_valid_at(nav) else "vertical_descent"
         self._record(nav.t_s, fallback, why)
+        if self._check_replan_budget(nav):
+            return self._replan_stopped
         return why
+
+    def _check_replan_budget(self, nav: NavState) -> bool:
+        """Stop re-planning when a bound is reached (recorded as a fallback); True if so."""
+        if self._infeasible_in_a_row >= self.max_infeasible_replans:
+            self._replan_stopped = (
+                f"re-planning stopped after {self._infeasible_in_a_row} infeasible re-plans "
+                "in a row"
+            )
+        elif self._replan_wall_s > self.replan_budget_s:
+            self._replan_stopped = (
+                f"re-planning stopped: the re-plans took {self._replan_wall_s:.1f} s of solver "
+                f"wall time (budget {self.replan_budget_s:g} s)"
+            )
+        else:
+            return False
+        fallback = "last_plan" if self._plan_valid_at(nav) else "vertical_descent"
+        self._record(nav.t_s, fallback, self._replan_stopped)
+        return True
 
     def _plan_reference(self, t_s: float):
         """Plan state (r, v, m) and thrust at time t (closed form inside the interval)."""

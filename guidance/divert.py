@@ -62,9 +62,13 @@ class PlannerConfig:
         n_nodes: number of intervals N.
         tf_min_s: lower bound on the free final time.
         tf_max_s: upper bound on the free final time.
-        max_iter: IPOPT iteration cap per solve.
-        max_cpu_s: IPOPT wall-time cap per solve.
+        max_iter: IPOPT iteration cap per IPOPT run.
+        max_cpu_s: IPOPT wall-time cap per IPOPT run.
         tol: IPOPT convergence tolerance.
+        max_solve_s: wall-time budget of one `DivertPlanner.solve`, all its IPOPT runs
+            together (warm, cold, the two G-FOLD steps: up to six): once it is spent no
+            further run starts, so a solve ends within about this plus ``max_cpu_s``.
+            A normal solve takes tens of milliseconds.
     """
 
     n_nodes: int = 30
@@ -73,6 +77,7 @@ class PlannerConfig:
     max_iter: int = 300
     max_cpu_s: float = 2.0
     tol: float = 1e-7
+    max_solve_s: float = 3.0
 
 
 def _rk4(f, x, u, dt):
@@ -183,6 +188,7 @@ class DivertPlanner:
         self.config = config or PlannerConfig()
         self.n_nodes = self.config.n_nodes
         self._last: dict | None = None  # last successful solution, for warm starts
+        self._solve_t0 = math.inf  # wall-clock start of the solve in progress (none yet)
         self._build()
 
     # ----------------------------------------------------------------- construction
@@ -378,6 +384,8 @@ class DivertPlanner:
         return self._run(self._solver_cold, self._pack(X, U, self._unpack(w)[2]), p, lbg, ubg)
 
     def _run(self, solver, w0, p, lbg, ubg, lam_x0=None, lam_g0=None):
+        if time.perf_counter() - self._solve_t0 > self.config.max_solve_s:
+            return None, f"solve time budget ({self.config.max_solve_s:g} s) spent"
         args = {"x0": w0, "p": p, "lbx": self._lbw, "ubx": self._ubw, "lbg": lbg, "ubg": ubg}
         if lam_x0 is not None:
             args["lam_x0"] = lam_x0
@@ -450,9 +458,10 @@ class DivertPlanner:
                 (min landing error, then min propellant to that point).
 
         Returns:
-            A Plan; never raises. status says which problem was solved.
+            A Plan; never raises. status says which problem was solved; 'infeasible'
+            also when the wall-time budget (``PlannerConfig.max_solve_s``) ran out.
         """
-        t0 = time.perf_counter()
+        t0 = self._solve_t0 = time.perf_counter()
         target_W = np.asarray(target_W, dtype=float).reshape(3)
         x0 = np.concatenate(
             [np.asarray(state.r_W, float), np.asarray(state.v_W, float), [float(state.mass_kg)]]

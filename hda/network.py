@@ -22,6 +22,7 @@ then nearest to the frame size).
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from pathlib import Path
@@ -78,6 +79,65 @@ def class_boxes(class_map: np.ndarray, classes=(L.ROCK, L.CRATER), min_px: int =
             x, y, bw, bh, a = (int(v) for v in s)
             out.append({"category_id": int(c), "bbox": [x, y, bw, bh], "area": a})
     return out
+
+
+# Metadata keys with numbers: (default, lowest, highest, integer).
+METADATA_NUMBERS = {
+    "long_side_px": (1024, 32, 8192, True),
+    "input_multiple": (32, 1, 1024, True),
+    "output_stride": (None, 1, 1024, True),
+    "hazard_dilate_px": (0, 0, 256, True),
+    "safe_logit_bias": (0.0, -100.0, 100.0, False),
+}
+
+
+def parse_metadata(meta: dict, path) -> dict:
+    """The model's metadata (ONNX metadata_props, strings) checked and converted.
+
+    ``classes`` must match hda.labels; the numbers must parse and lie in the ranges of
+    `METADATA_NUMBERS` (integers may be written ``3`` or ``3.0``). Absent keys take
+    their defaults.
+
+    Returns:
+        {key: value} for ``classes`` and every key of `METADATA_NUMBERS`.
+
+    Raises:
+        ModelError: one line naming the model file and the key.
+    """
+    if "classes" in meta and tuple(meta["classes"].split(",")) != CLASS_NAMES:
+        raise ModelError(
+            f"hazard model {path} classes {meta['classes']!r} do not match "
+            f"{','.join(CLASS_NAMES)}; {_hint(path)}"
+        )
+    out: dict = {"classes": CLASS_NAMES}
+    for key, (default, low, high, integer) in METADATA_NUMBERS.items():
+        if key not in meta:
+            out[key] = default
+            continue
+        raw = meta[key]
+        kind = "an integer" if integer else "a number"
+        try:
+            value = float(raw)
+        except (TypeError, ValueError):
+            value = math.nan
+        if not (low <= value <= high) or (integer and value != int(value)):
+            raise ModelError(
+                f"hazard model {path} metadata {key}={raw!r} is not {kind} in "
+                f"[{low}, {high}]; {_hint(path)}"
+            )
+        out[key] = int(value) if integer else value
+    return out
+
+
+def check_model(model_path=None) -> None:
+    """Check that a hazard model loads and meets the contract above (`NetworkDetector`'s
+    checks; None = the shipped model).
+
+    Raises:
+        ModelNotFoundError: the file does not exist.
+        ModelError: it is not a usable hazard model (one line naming the file).
+    """
+    NetworkDetector(model_path, intra_op_threads=1)
 
 
 class NetworkDetector:
@@ -137,21 +197,17 @@ class NetworkDetector:
                 f"hazard model {path} must output (N, {len(CLASS_NAMES)}, h, w) class scores, "
                 f"has {out_shape}; {_hint(path)}"
             )
-        if "classes" in meta and tuple(meta["classes"].split(",")) != CLASS_NAMES:
-            raise ModelError(
-                f"hazard model {path} classes {meta['classes']!r} do not match "
-                f"{','.join(CLASS_NAMES)}; {_hint(path)}"
-            )
+        checked = parse_metadata(meta, path)
         self.input_name = inputs[0].name
         self.output_name = outputs[0].name
         self.metadata = dict(meta)
-        self.long_side_px = int(long_side_px or meta.get("long_side_px", 1024))
+        self.long_side_px = int(long_side_px or checked["long_side_px"])
         self.full_resolution = bool(full_resolution)
         self.safe_logit_bias = float(
-            meta.get("safe_logit_bias", 0.0) if safe_logit_bias is None else safe_logit_bias
+            checked["safe_logit_bias"] if safe_logit_bias is None else safe_logit_bias
         )
-        self.hazard_dilate_px = int(float(meta.get("hazard_dilate_px", 0)))
-        self.multiple = int(meta.get("input_multiple", 32))
+        self.hazard_dilate_px = checked["hazard_dilate_px"]
+        self.multiple = checked["input_multiple"]
         self.last_timings_s: dict = {}
 
     # ---------------------------------------------------------------- processing

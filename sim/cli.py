@@ -1,20 +1,44 @@
 """The `lander` command line (DESIGN.md section 6). A thin layer over the package.
 
 Exit status: 0 when the command did its job, 2 for bad input (one line naming the file
-and the key), 1 for an internal error.
+and the key), 1 for an internal error, 130 on Ctrl-C and 143 on SIGTERM (both stop the
+command as an exception would, so a run's partial recording is removed). Every error is
+one line on stderr: control characters in it (a newline in a file name) are escaped.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
+import tempfile
 import traceback
 from pathlib import Path
 
 from sim.errors import InputError
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + SIGINT, 128 + SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread: cleanup runs as for Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one is enough: let the cleanup finish
+    raise Terminated
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters (newlines, tabs) escaped: it prints as one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
+def _error(text: str) -> None:
+    print(f"lander: {one_line(text)}", file=sys.stderr)
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -40,7 +64,7 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message):
-        print(f"lander: {message}", file=sys.stderr)
+        _error(message)
         raise SystemExit(EXIT_INPUT)
 
 
@@ -62,10 +86,35 @@ def _load(args):
     return load_scenario(args.scenario, args.overrides, seed=getattr(args, "seed", None))
 
 
+def check_out_dir(path: str | Path, option: str = "--out") -> Path:
+    """Make the output folder, or refuse it as bad input (exit 2, one line).
+
+    Refused: an existing file, or a folder this process cannot make or write into.
+    Call it after every other check of the input, just before the work starts.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(option, "", f"{out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise InputError(option, "", f"cannot write into {out}: {e.strerror or e}") from None
+    return out
+
+
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
+    from sim.montecarlo import check_dispersion_ranges
+
     spec = _load(args)
-    print(f"{args.scenario}: valid scenario '{spec.name}' (sha256 {spec.sha256()[:12]})")
+    try:  # only `lander mc` draws the dispersions (`lander run` ignores them): check here
+        check_dispersion_ranges(spec)
+    except InputError as e:
+        raise InputError(args.scenario, e.key, e.message) from None
+    name = one_line(spec.name)
+    print(f"{one_line(args.scenario)}: valid scenario '{name}' (sha256 {spec.sha256()[:12]})")
     return EXIT_OK
 
 
@@ -77,19 +126,21 @@ def cmd_schema(args) -> int:
 
 
 def cmd_render(args) -> int:
+    spec = _load(args)  # the input first: bad input costs no heavy import
+    out_dir = check_out_dir(args.out)
     from sim.render import render_first_frame
 
-    spec = _load(args)
-    out = render_first_frame(spec, Path(args.out))
+    out = render_first_frame(spec, out_dir)
     print(f"wrote {out}")
     return EXIT_OK
 
 
 def cmd_run(args) -> int:
+    spec = _load(args)  # the input first: bad input costs no heavy import
+    out_dir = check_out_dir(args.out)
     from sim.runner import outcome_line, run_cli
 
-    spec = _load(args)
-    summary = run_cli(spec, Path(args.out), scenario_file=args.scenario)
+    summary = run_cli(spec, out_dir, scenario_file=args.scenario)
     print(outcome_line(summary))
     return EXIT_OK
 
@@ -119,15 +170,18 @@ def cmd_mc(args) -> int:
 
 
 def cmd_dataset(args) -> int:
-    from sim.dataset import generate
+    from sim.dataset import check_arguments, generate
 
+    size = tuple(args.size)
+    check_arguments(args.n, args.scenario, args.views_per_world, args.base_seed, size)
+    check_out_dir(args.out)
     splits = generate(
         Path(args.out),
         args.n,
         args.scenario,
         args.views_per_world,
         args.base_seed,
-        size=tuple(args.size),
+        size=size,
     )
     counts = ", ".join(f"{k} {len(v['images'])}" for k, v in splits.items())
     print(f"wrote {args.out}: {counts} images")
@@ -239,24 +293,34 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(expand_shorthand(sys.argv[1:] if argv is None else argv))
     try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (an embedding caller): leave signals alone
+        previous = None
+    try:
         return int(args.func(args) or 0)
     except InputError as e:
-        print(f"lander: {e}", file=sys.stderr)
+        _error(str(e))
         return EXIT_INPUT
+    except Terminated:
+        _error("terminated (SIGTERM)")
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
-        print("lander: interrupted", file=sys.stderr)
-        return 130
+        _error("interrupted")
+        return EXIT_INTERRUPTED
     except ImportError as e:
         if "pip install" in str(e):  # an optional extra is not installed: say which
-            print(f"lander: {e}", file=sys.stderr)
+            _error(str(e))
             return EXIT_INTERNAL
         return _internal_error(e)
     except Exception as e:  # noqa: BLE001 - the boundary: report, never a raw traceback dump
         return _internal_error(e)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _internal_error(e: BaseException) -> int:
-    print(f"lander: internal error: {type(e).__name__}: {e}", file=sys.stderr)
+    _error(f"internal error: {type(e).__name__}: {e}")
     if _debug():
         traceback.print_exception(e)
     return EXIT_INTERNAL
@@ -275,8 +339,6 @@ def _version() -> str:
 
 
 def _debug() -> bool:
-    import os
-
     return os.environ.get("LANDER_DEBUG", "") not in ("", "0")
 
 

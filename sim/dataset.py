@@ -43,15 +43,57 @@ def split_of_seed(seed: int) -> str:
     return "val" if d == 8 else "test" if d == 9 else "train"
 
 
+ROCK_ABUNDANCE_K = (0.02, 0.2)  # uniform per terrain
+CRATER_DENSITY_SCALE = (0.5, 2.0)  # log-uniform per terrain
+
+
 def _variation(seed: int) -> dict:
     """World-level variation drawn from the terrain seed (sun, rocks, craters)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA7A]))
+    lo, hi = CRATER_DENSITY_SCALE
     return {
         "sun_elevation_deg": float(rng.uniform(5.0, 60.0)),
         "sun_azimuth_deg": float(rng.uniform(-180.0, 180.0)),
-        "rock_abundance_k": float(rng.uniform(0.02, 0.2)),
-        "crater_density_scale": float(np.exp(rng.uniform(np.log(0.5), np.log(2.0)))),
+        "rock_abundance_k": float(rng.uniform(*ROCK_ABUNDANCE_K)),
+        "crater_density_scale": float(np.exp(rng.uniform(np.log(lo), np.log(hi)))),
     }
+
+
+def check_arguments(
+    n: int, scenario=None, views_per_world: int = 4, base_seed: int = 1000, size=(IMAGE_W, IMAGE_H)
+) -> None:
+    """Refuse bad `generate` arguments before anything is written.
+
+    The counts must be positive and the seed non-negative; the base scenario must load
+    and, with the image size and the densest variation, pass the run budgets
+    (`sim.scenario.check_budgets`).
+
+    Raises:
+        InputError: naming the option (``-n``, ``--size``, ...) or the scenario file.
+    """
+    from sim.errors import InputError
+    from sim.scenario import check_budgets, load_scenario
+
+    counts = (
+        ("-n", n, 1),
+        ("--views-per-world", views_per_world, 1),
+        ("--base-seed", base_seed, 0),
+    )
+    for option, value, low in counts:
+        if value < low:
+            raise InputError(option, "", f"{value} is below {low}")
+    base = load_scenario(scenario, ())
+    densest = {
+        "sun_elevation_deg": 30.0,
+        "sun_azimuth_deg": 0.0,
+        "rock_abundance_k": ROCK_ABUNDANCE_K[1],
+        "crater_density_scale": CRATER_DENSITY_SCALE[1],
+    }
+    try:
+        spec = _spec_for(base, base_seed, densest, size=size)
+    except InputError as e:
+        raise InputError("--size", e.key, e.message) from None
+    check_budgets(spec, "lander dataset")
 
 
 def _viewpoints(seed: int, n: int) -> list[dict]:
@@ -191,6 +233,9 @@ def generate(
     `split_of_seed(seed)`. Resumable: images whose files all exist are not re-rendered.
 
     Returns the splits mapping written to splits.json.
+
+    Raises:
+        InputError: bad arguments (`check_arguments`), before anything is written.
     """
     from sim.build import build
     from sim.camera import Camera
@@ -198,6 +243,7 @@ def generate(
     from sim.physics import Physics
     from sim.scenario import load_scenario
 
+    check_arguments(n, scenario, views_per_world, base_seed, size)
     base = load_scenario(scenario, ())
     out = Path(out_dir)
     for sub in ("images", "labels", "meta"):

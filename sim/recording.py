@@ -129,7 +129,11 @@ class Recorder:
         # A name of its own per attempt: concurrent attempts at one run never share it.
         self.tmp = self.path.with_name(f"{self.path.name}.{uuid.uuid4().hex[:12]}.partial")
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        self.rec.save(self.tmp, default_blueprint=blueprint())
+        try:
+            self.rec.save(self.tmp, default_blueprint=blueprint())
+        except BaseException:  # e.g. SIGTERM while the file is being opened
+            self.abort()
+            raise
         self.period_s = 1.0 / record_hz
         self._next_s = 0.0
         self._track: list[np.ndarray] = []
@@ -321,9 +325,12 @@ class Recorder:
         return self.path
 
     def abort(self) -> None:
-        """Drop the partial file (the run failed before it could finish)."""
+        """Drop the partial file (the run failed, or was stopped by Ctrl-C or SIGTERM,
+        before it could finish). Never raises for the recording's own state."""
         try:
             self.rec.disconnect()
+        except Exception:  # noqa: BLE001 - the file goes whatever the stream's state
+            pass
         finally:
             self.tmp.unlink(missing_ok=True)
 

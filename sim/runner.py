@@ -125,14 +125,18 @@ def run_one(
         min_replan_tf_s=spec.guidance.freeze_replan_s,
     )
     recorder = NullRecorder()
-    if spec.sim.record and out_dir is not None:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        recorder = Recorder(
-            Path(out_dir) / "run.rrd", f"{spec.name}-{spec.seed}-{run_index}", spec.sim.record_hz
-        )
-        R_BC, r_BC = camera_mount(physics, camera)
-        recorder.log_static(built, camera.K, R_BC, r_BC)
+    # Anything that stops the run before the recording is complete (an error, Ctrl-C,
+    # SIGTERM as `sim.cli.Terminated`) drops its partial file.
     try:
+        if spec.sim.record and out_dir is not None:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            recorder = Recorder(
+                Path(out_dir) / "run.rrd",
+                f"{spec.name}-{spec.seed}-{run_index}",
+                spec.sim.record_hz,
+            )
+            R_BC, r_BC = camera_mount(physics, camera)
+            recorder.log_static(built, camera.K, R_BC, r_BC)
         result = fly(
             spec,
             physics,
@@ -144,6 +148,9 @@ def run_one(
             recorder,
             built.world.rock_geom_to_rock,
         )
+        t0 = time.perf_counter()
+        recorder.close()
+        recording_s = time.perf_counter() - t0
     except BaseException:
         if isinstance(recorder, Recorder):
             recorder.abort()
@@ -151,9 +158,6 @@ def run_one(
     finally:
         if camera is not None:
             camera.close()
-    t0 = time.perf_counter()
-    recorder.close()
-    recording_s = time.perf_counter() - t0
     summary = summarise(
         spec, run_index, terrain_seed, built, physics, controller, result, navigation
     )

@@ -7,6 +7,12 @@ SI. Load with `load_scenario`, which also applies ``--set dotted.key=value`` ove
 and a ``--seed``, and reports bad input as `sim.errors.InputError` (file, key path,
 line); derive a spec from another with `updated`, which validates too.
 
+Bad input is refused before any work starts: YAML past the parser limits (size, aliases,
+nesting: `MAX_SCENARIO_BYTES` and the rest), and, in `check_files`, a run whose
+estimated cost (`estimate_run`: memory, physics and control steps, rocks, craters)
+passes the budgets (`MEMORY_BUDGET_BYTES` and the rest, in one place below), a bad DEM
+or a bad network model.
+
 Every field has a title and a description (unit and convention) for the JSON Schema
 that editors read (`json_schema`, ``lander schema``, kept in
 ``scenarios/scenario.schema.json``); the model docstrings describe the sections.
@@ -16,9 +22,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -220,7 +228,8 @@ class DemSpec(_Spec):
         title="DEM file",
         description="A raster GDAL reads (GeoTIFF/COG, PDS3 .img/.lbl, PDS4 .xml, ISIS .cub, "
         "VICAR, ENVI, EHdr, AAIGrid, HFA) or a .npy, of heights in metres after the file's "
-        "scale and offset; a relative path is relative to the scenario file's folder.",
+        "scale and offset; a relative path is relative to the scenario file's folder (to the "
+        "working directory when given with --set).",
     )
     posting_m: PosFloat | None = Field(
         None,
@@ -316,10 +325,16 @@ class TerrainSpec(_Spec):
         "geom_min_diameter_m apply to placed rocks too.",
     )
     placed_rocks: tuple[PlacedRock, ...] = Field(
-        (), title="Placed rocks", description="Rocks at given places, added to the others."
+        (),
+        max_length=10_000,
+        title="Placed rocks",
+        description="Rocks at given places, added to the others (at most 10000).",
     )
     placed_craters: tuple[PlacedCrater, ...] = Field(
-        (), title="Placed craters", description="Craters at given places, added to the others."
+        (),
+        max_length=10_000,
+        title="Placed craters",
+        description="Craters at given places, added to the others (at most 10000).",
     )
     clear_radius_m: NonNegFloat = Field(
         0.0,
@@ -691,8 +706,9 @@ class HdaSpec(_Spec):
     model_path: str | None = Field(
         None,
         title="Network model",
-        description="ONNX model of detector 'network', relative to the working directory; "
-        "null = the shipped hda/models/hazard_mnv2.onnx.",
+        description="ONNX model of detector 'network'; a relative path is relative to the "
+        "scenario file's folder (to the working directory when given with --set); null = "
+        "the shipped hda/models/hazard_mnv2.onnx.",
     )
     network_safe_bias: float | None = Field(
         None,
@@ -1060,8 +1076,332 @@ class ScenarioSpec(_Spec):
         return hashlib.sha256(blob).hexdigest()
 
 
-# --------------------------------------------------------------------------- loading
-def _line_index(text: str) -> dict[tuple, int]:
+# --------------------------------------------------------------------------- budgets
+# What one run may ask of the machine. `check_budgets` estimates it from the spec alone
+# and refuses, before any work starts, what would pass a limit (`lander validate` and
+# every command that loads a scenario). The limits are sized for the reference machine
+# (24 GB, 2 cores) running a campaign's two workers side by side with room to spare: a
+# run of the shipped scenarios is estimated at about 0.9 GiB and 75000 physics steps.
+MEMORY_BUDGET_BYTES = 4 * 2**30  # estimated peak memory of one run
+MAX_PHYSICS_STEPS = 20_000_000  # about 1 min in blocks (2 us), 7 min near the ground (22 us)
+MAX_CONTROL_STEPS = 1_000_000  # navigation + guidance + control in Python: about 5 min
+MAX_RECORDED_STATES = 100_000  # state records in run.rrd (10 Hz for 150 s: 1500)
+MAX_ROCKS = 2_000_000  # expected procedural plus placed (nominal.yaml: about 70000)
+MAX_CRATERS = 1_000_000  # expected procedural plus placed (nominal.yaml: about 11000)
+
+# The memory model, fitted to the peak RSS of `lander run` (/usr/bin/time) and rounded
+# up: nominal.yaml 0.92 GB (estimated 0.96); blind and unrecorded 0.52 GB (0.61); a
+# 0.0625 m fine posting 1.71 GB (1.98) blind, 4.55 GB (4.67) with the camera; a 4800 m
+# coarse extent 1.18 GB (1.28); a 2048 x 1536 camera 1.31 GB (1.49).
+_BASE_BYTES = 450e6  # interpreter, MuJoCo, casadi, rerun, the vehicle and the planner
+_FINE_NODE_BYTES = 90.0  # a fine heightfield node: relief, truth, shadows, texture
+_COARSE_NODE_BYTES = 55.0  # a coarse heightfield node
+_RENDER_NODE_BYTES = 170.0  # a heightfield node the renderer draws (camera on)
+_PIXEL_BYTES = 190.0  # a pixel of the camera: renderer, depth, labels, HDA working set
+_FRAME_PIXEL_BYTES = 12.0  # a pixel of each imaging-window frame kept for the selector
+_ROCK_BYTES = 100.0  # a rock's truth record (0.02 m rocks: 880000, +130 MB measured)
+_ROCK_NODE_BYTES = 24.0  # a fine node under a rock's disc (stamping, sim.terrain._rock_caps)
+_CRATER_BYTES = 100.0  # a crater's truth record
+
+
+def _side_nodes(extent_m: float, posting_m: float) -> float:
+    """Nodes along one side of `sim.terrain.centred_grid` (a float: it may be huge)."""
+    half = extent_m / (2.0 * posting_m)
+    half = max(1.0, float(round(half))) if half < 1e15 else half
+    return 2.0 * half + 1.0
+
+
+def _power(x: float, y: float) -> float:
+    """x ** y for x > 0, inf where it overflows."""
+    e = y * math.log(x)
+    return math.inf if e > 700 else math.exp(e)
+
+
+def _rock_estimate(t: TerrainSpec, fine_side_m: float) -> tuple[float, float]:
+    """Expected rocks (procedural and placed) and fine nodes under their discs.
+
+    The procedural count is the Golombek-Rapp number density (`sim.terrain`'s rock
+    table) over the fine area, the zone's abundance over its disc, plus fresh craters'
+    ejecta.
+    """
+    from sim.terrain import _rock_table  # local: sim.terrain imports this module
+
+    p = t.fine_posting_m
+
+    def stamp_nodes(d_m):
+        return (2.0 * np.ceil(np.asarray(d_m, float) / (2.0 * p) + 0.5) + 1.0) ** 2
+
+    n_rocks = float(len(t.placed_rocks))
+    nodes = float(np.sum(stamp_nodes([r.diameter_m for r in t.placed_rocks])))
+    if not (t.source == "procedural" or (t.dem is not None and t.dem.add_rocks)):
+        return n_rocks, nodes
+    area_m2 = fine_side_m * fine_side_m
+    layers = [(t.rocks.abundance_k, area_m2)]
+    if t.zone is not None:
+        zone_m2 = math.pi * t.zone.radius_m * t.zone.radius_m
+        layers.append((t.zone.rock_abundance_k, min(zone_m2, area_m2)))
+    cs = t.craters
+    ejecta = 1.0
+    if t.rocks.ejecta_factor > 1 and cs.fresh_fraction * cs.density_scale * cs.a_per_km2 > 0:
+        # Fresh craters' ejecta rings (1 to 2 radii: 3 pi r^2) per m^2 of ground.
+        d_c = np.geomspace(cs.d_min_m, cs.d_max_m, 257)
+        ring = 3.0 * np.pi * (d_c / 2) ** 2 * cs.b * d_c ** (-cs.b - 1.0)
+        ring_m2 = float(np.sum(0.5 * (ring[1:] + ring[:-1]) * np.diff(d_c)))
+        ring_m2 *= cs.fresh_fraction * cs.density_scale * cs.a_per_km2 / 1e6
+        ejecta += (t.rocks.ejecta_factor - 1.0) * ring_m2
+    for k, area in layers:
+        if k <= 0:
+            continue
+        d, cum = _rock_table(k, t.rocks.d_min_m, t.rocks.d_max_m)
+        count = np.diff(cum) * area * ejecta
+        n_rocks += float(np.sum(count))
+        nodes += float(np.sum(count * stamp_nodes(0.5 * (d[1:] + d[:-1]))))
+    return n_rocks, nodes
+
+
+def _crater_estimate(t: TerrainSpec) -> float:
+    """Expected craters: the SFD over the coarse extent (and the zone's extra), plus placed."""
+    n = float(len(t.placed_craters))
+    cs = t.craters
+    if t.source != "procedural" or cs.a_per_km2 == 0:
+        return n
+    per_km2 = cs.a_per_km2 * (_power(cs.d_min_m, -cs.b) - _power(cs.d_max_m, -cs.b))
+    side_m = (_side_nodes(t.extent_m, t.coarse_posting_m) - 1.0) * t.coarse_posting_m
+    if cs.density_scale > 0:
+        n += side_m * side_m / 1e6 * cs.density_scale * per_km2
+    zone = t.zone
+    if zone is not None and zone.crater_density_scale > cs.density_scale:
+        zone_km2 = math.pi * zone.radius_m * zone.radius_m / 1e6
+        n += zone_km2 * (zone.crater_density_scale - cs.density_scale) * per_km2
+    return n
+
+
+def estimate_run(spec: ScenarioSpec) -> dict:
+    """What one run of the spec asks of the machine, estimated from the spec alone.
+
+    Returns:
+        ``memory_bytes`` (estimated peak), ``memory_terms`` (name -> bytes),
+        ``fine_nodes``, ``coarse_nodes``, ``rocks``, ``craters``, ``pixels``,
+        ``physics_steps``, ``control_steps`` and ``recorded_states`` (floats: a count
+        may be far beyond anything a run could hold, even inf).
+    """
+    t, s = spec.terrain, spec.sim
+    fine_side = _side_nodes(t.fine_extent_m, t.fine_posting_m)
+    coarse_side = _side_nodes(t.extent_m, t.coarse_posting_m)
+    fine_nodes, coarse_nodes = fine_side * fine_side, coarse_side * coarse_side
+    with np.errstate(all="ignore"):
+        rocks, rock_nodes = _rock_estimate(t, (fine_side - 1.0) * t.fine_posting_m)
+    craters = _crater_estimate(t)
+    camera = spec.hda.selector == "hda" or s.record
+    pixels = float(spec.camera.width_px * spec.camera.height_px)
+    render = _RENDER_NODE_BYTES if camera else 0.0
+    terms = {
+        "fine grid": fine_nodes * (_FINE_NODE_BYTES + render),
+        "coarse grid": coarse_nodes * (_COARSE_NODE_BYTES + render),
+        "rocks": rocks * _ROCK_BYTES + rock_nodes * _ROCK_NODE_BYTES,
+        "craters": craters * _CRATER_BYTES,
+        "camera": pixels * (_PIXEL_BYTES + _FRAME_PIXEL_BYTES * spec.hda.n_frames)
+        if camera
+        else 0.0,
+    }
+    dt = s.physics_dt_s
+    control_dt = spec.guidance.control_hz * dt  # control period in physics steps, inverted
+    per_control = 1.0 / control_dt if control_dt > 0 else math.inf
+    substeps = max(1.0, float(round(per_control))) if per_control < 1e15 else per_control
+    control_steps = s.max_time_s / (substeps * dt)
+    return {
+        "memory_bytes": _BASE_BYTES + sum(terms.values()),
+        "memory_terms": terms,
+        "fine_nodes": fine_nodes,
+        "coarse_nodes": coarse_nodes,
+        "rocks": rocks,
+        "craters": craters,
+        "pixels": pixels,
+        "physics_steps": s.max_time_s / dt,
+        "control_steps": control_steps,
+        "recorded_states": min(control_steps, s.max_time_s * s.record_hz) if s.record else 0.0,
+    }
+
+
+# Per estimate: the keys that drive it (`_culprit` names one of them).
+_MEMORY_KEYS = {
+    "fine grid": ("terrain.fine_posting_m", "terrain.fine_extent_m"),
+    "coarse grid": ("terrain.coarse_posting_m", "terrain.extent_m"),
+    "rocks": (
+        "terrain.rocks.d_min_m",
+        "terrain.rocks.d_max_m",
+        "terrain.rocks.abundance_k",
+        "terrain.rocks.ejecta_factor",
+        "terrain.zone.rock_abundance_k",
+        "terrain.zone.radius_m",
+        "terrain.placed_rocks",
+        "terrain.fine_posting_m",
+        "terrain.fine_extent_m",
+    ),
+    "craters": (
+        "terrain.craters.d_min_m",
+        "terrain.craters.density_scale",
+        "terrain.craters.a_per_km2",
+        "terrain.craters.b",
+        "terrain.zone.crater_density_scale",
+        "terrain.zone.radius_m",
+        "terrain.placed_craters",
+        "terrain.extent_m",
+        "terrain.coarse_posting_m",
+    ),
+    "camera": ("camera.width_px", "camera.height_px", "hda.n_frames"),
+}
+_STEP_KEYS = {
+    "physics_steps": ("sim.physics_dt_s", "sim.max_time_s"),
+    "control_steps": ("guidance.control_hz", "sim.physics_dt_s", "sim.max_time_s"),
+    "recorded_states": ("sim.record_hz", "guidance.control_hz", "sim.max_time_s"),
+}
+
+
+def _with_default(spec: BaseModel, parts: tuple[str, ...]) -> BaseModel | None:
+    """``spec`` with the key at ``parts`` back at its default (unvalidated, for estimates);
+    None when the scenario does not set it."""
+    if parts[0] not in spec.model_fields_set:
+        return None
+    if len(parts) == 1:
+        default = type(spec).model_fields[parts[0]].get_default(call_default_factory=True)
+        return spec.model_copy(update={parts[0]: default})
+    child = getattr(spec, parts[0])
+    if not isinstance(child, BaseModel):
+        return None
+    new_child = _with_default(child, parts[1:])
+    return None if new_child is None else spec.model_copy(update={parts[0]: new_child})
+
+
+def _culprit(spec: ScenarioSpec, keys: tuple[str, ...], measure) -> str:
+    """The key among ``keys`` whose default would bring ``measure(spec)`` down the most
+    (of those the scenario sets; else the first key)."""
+    best, best_value = keys[0], measure(spec)
+    for key in keys:
+        other = _with_default(spec, tuple(key.split(".")))
+        if other is None:
+            continue
+        with np.errstate(all="ignore"):
+            value = measure(other)
+        if value < best_value:
+            best, best_value = key, value
+    return best
+
+
+def _bytes_text(n: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 2**20:.3g} MiB"
+
+
+def _count_text(n: float) -> str:
+    return f"{n:,.0f}" if n < 1e7 else f"{n:.3g}"
+
+
+def check_budgets(spec: ScenarioSpec, file: str, lines: dict | None = None) -> None:
+    """Refuse a spec whose estimated run (`estimate_run`) passes a limit above.
+
+    Raises:
+        InputError: one line naming the key that drives the estimate (the one whose
+            default would lower it most), the estimate and the limit.
+    """
+    lines = lines or {}
+    est = estimate_run(spec)
+
+    def refuse(keys, name, what):
+        key = _culprit(spec, keys, lambda s: estimate_run(s)[name])
+        raise InputError(file, key, what, lines.get(tuple(key.split("."))))
+
+    counts = (
+        ("rocks", MAX_ROCKS, "expected rocks", _MEMORY_KEYS["rocks"]),
+        ("craters", MAX_CRATERS, "expected craters", _MEMORY_KEYS["craters"]),
+        ("physics_steps", MAX_PHYSICS_STEPS, "physics steps", _STEP_KEYS["physics_steps"]),
+        ("control_steps", MAX_CONTROL_STEPS, "control steps", _STEP_KEYS["control_steps"]),
+        ("recorded_states", MAX_RECORDED_STATES, "recorded states", _STEP_KEYS["recorded_states"]),
+    )
+    for name, limit, what, keys in counts:
+        if not est[name] <= limit:  # nan too
+            refuse(keys, name, f"{_count_text(est[name])} {what} is over the limit of {limit:,}")
+    if not est["memory_bytes"] <= MEMORY_BUDGET_BYTES:
+        terms = est["memory_terms"]
+        worst = max(terms, key=terms.get)
+        refuse(
+            _MEMORY_KEYS[worst],
+            "memory_bytes",
+            f"estimated memory {_bytes_text(est['memory_bytes'])} ({worst} "
+            f"{_bytes_text(terms[worst])}) is over the limit of "
+            f"{_bytes_text(MEMORY_BUDGET_BYTES)}",
+        )
+
+
+# --------------------------------------------------------------------------- YAML limits
+# A scenario is a few hundred lines. These bound what a broken or hostile file can ask of
+# the YAML parser before anything is built: a "billion laughs" of nested aliases is a few
+# hundred bytes that expand to billions of nodes (which the overrides' copy and the
+# validation would walk), and libyaml's composer recurses (100000 nested brackets crash
+# the interpreter). Checked on the parser's event stream, before any node is built.
+MAX_SCENARIO_BYTES = 4 * 2**20  # 10000 placed rocks plus 10000 placed craters: about 1 MB
+MAX_YAML_ALIASES = 100
+MAX_YAML_NODES = 250_000  # after alias expansion; both placed lists full: about 160000
+MAX_YAML_DEPTH = 32  # the schema nests 4 deep
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when there is one
+
+
+def _check_yaml_size(text: str, source: str) -> None:
+    """Refuse YAML past the limits above, counting on the event stream (iterative)."""
+    anchors: dict[str, int] = {}  # anchor -> expanded node count
+    open_at: list[tuple[str | None, int]] = []  # open collections: (anchor, count at start)
+    total = aliases = 0
+    for event in yaml.parse(text, Loader=_LOADER):
+        line = event.start_mark.line + 1
+        if isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise InputError(source, "", f"more than {MAX_YAML_ALIASES} YAML aliases", line)
+            total += anchors.get(event.anchor, 1)
+        elif isinstance(event, yaml.ScalarEvent):
+            total += 1
+            if event.anchor:
+                anchors[event.anchor] = 1
+        elif isinstance(event, yaml.CollectionStartEvent):
+            open_at.append((event.anchor, total))
+            total += 1
+            if len(open_at) > MAX_YAML_DEPTH:
+                raise InputError(source, "", f"YAML nested deeper than {MAX_YAML_DEPTH}", line)
+        elif isinstance(event, yaml.CollectionEndEvent):
+            anchor, start = open_at.pop()
+            if anchor:
+                anchors[anchor] = total - start
+        if total > MAX_YAML_NODES:
+            raise InputError(
+                source, "", f"YAML expands to more than {MAX_YAML_NODES} nodes (aliases)", line
+            )
+
+
+def _parse_yaml(text: str, source: str) -> tuple[Any, yaml.Node | None]:
+    """The data and the node tree of one YAML document, within the limits above.
+
+    Raises:
+        InputError: a syntax error (with its line) or a document past the limits.
+    """
+    try:
+        _check_yaml_size(text, source)
+        loader = _LOADER(text)
+        try:
+            node = loader.get_single_node()
+            data = None if node is None else loader.construct_document(node)
+        finally:
+            loader.dispose()
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        problem = getattr(e, "problem", None) or str(e)
+        raise InputError(source, "", f"YAML syntax error: {problem}", line) from None
+    return data, node
+
+
+def _line_index(root: yaml.Node | None) -> dict[tuple, int]:
     """Map key paths to 1-based line numbers, from the YAML node tree."""
     index: dict[tuple, int] = {}
 
@@ -1077,11 +1417,17 @@ def _line_index(text: str) -> dict[tuple, int]:
                 index[p] = v.start_mark.line + 1
                 walk(v, p)
 
-    try:
-        walk(yaml.compose(text, Loader=yaml.SafeLoader), ())
-    except yaml.YAMLError:
-        pass
+    walk(root, ())
     return index
+
+
+def _copy(data: Any) -> Any:
+    """A deep copy of plain YAML data that shares nothing (aliases become copies)."""
+    if isinstance(data, dict):
+        return {k: _copy(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_copy(v) for v in data]
+    return data
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:
@@ -1092,9 +1438,9 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
     if not all(parts):
         raise InputError("--set", key, "empty key")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else raw
-    except yaml.YAMLError as e:
-        raise InputError("--set", key, f"bad value: {e}") from None
+        value = _parse_yaml(raw, "--set")[0] if raw.strip() else raw
+    except InputError as e:
+        raise InputError("--set", key, f"bad value: {e.message}") from None
     return parts, value
 
 
@@ -1104,7 +1450,7 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> tuple
     Returns the new mapping and a map from key path to the override string, so that a
     validation error on an overridden key can name ``--set`` as its source.
     """
-    data = json.loads(json.dumps(data))  # deep copy of plain data
+    data = _copy(data)
     sources = {}
     for item in overrides:
         parts, value = _parse_override(item)
@@ -1184,7 +1530,11 @@ def updated(spec: ScenarioSpec, updates: dict, source: str) -> ScenarioSpec:
 
 
 def load_scenario(path: str | Path | None, overrides=(), seed: int | None = None) -> ScenarioSpec:
-    """Load, override and validate a scenario file.
+    """Load, override, validate and pre-flight check a scenario file.
+
+    Relative paths in the file (``terrain.dem.path``, ``hda.model_path``) are relative
+    to the file's folder; given with ``--set`` (or without a file), to the working
+    directory. `check_files` runs on the result: the budgets, the DEM and the model.
 
     Args:
         path: the YAML file, or None for the embedded defaults.
@@ -1196,28 +1546,26 @@ def load_scenario(path: str | Path | None, overrides=(), seed: int | None = None
         InputError: with file, key path and line, for any bad input.
     """
     file = str(path) if path is not None else "<defaults>"
-    text = ""
+    data, root = {}, None
     if path is not None:
         p = Path(path)
         if not p.is_file():
             raise InputError(file, "", "no such file")
         try:
+            size_bytes = p.stat().st_size
+            if size_bytes > MAX_SCENARIO_BYTES:
+                raise InputError(
+                    file, "", f"{size_bytes} bytes: a scenario is at most {MAX_SCENARIO_BYTES}"
+                )
             text = p.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as e:
             raise InputError(file, "", f"cannot read: {e}") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            mark = getattr(e, "problem_mark", None)
-            line = mark.line + 1 if mark is not None else None
-            problem = getattr(e, "problem", None) or str(e)
-            raise InputError(file, "", f"YAML syntax error: {problem}", line) from None
+        data, root = _parse_yaml(text, file)
         if data is None:
             data = {}
         if not isinstance(data, dict):
             raise InputError(file, "", "the scenario must be a YAML mapping")
-    else:
-        data = {}
+    lines = _line_index(root)
     data, overridden = apply_overrides(data, list(overrides))
     sources = dict.fromkeys(overridden, "--set")
     if seed is not None:
@@ -1226,29 +1574,73 @@ def load_scenario(path: str | Path | None, overrides=(), seed: int | None = None
     try:
         spec = ScenarioSpec.model_validate(data)
     except ValidationError as e:
-        raise _validation_error(e, file, _line_index(text), sources) from None
-    if spec.terrain.dem is not None and path is not None:
-        # Relative DEM paths are relative to the scenario file's folder.
-        dem_path = Path(spec.terrain.dem.path)
-        if not dem_path.is_absolute():
-            new_path = str(Path(path).parent / dem_path)
-            spec = updated(spec, {"terrain": {"dem": {"path": new_path}}}, file)
-    check_files(spec, file, _line_index(text))
+        raise _validation_error(e, file, lines, sources) from None
+    if path is not None:
+        spec = _resolve_paths(spec, Path(path).parent, sources, file)
+    # Lines of the keys whose value is the file's (not an override's).
+    lines = {k: v for k, v in lines.items() if not any(k[: n + 1] in sources for n in range(len(k)))}
+    check_files(spec, file, lines)
     return spec
 
 
+# Keys that hold file paths (resolved by `load_scenario`).
+PATH_KEYS = (("terrain", "dem", "path"), ("hda", "model_path"))
+
+
+def _resolve_paths(spec: ScenarioSpec, folder: Path, sources: dict, file: str) -> ScenarioSpec:
+    """Relative paths written in the scenario file joined to its folder (those given with
+    ``--set`` stay relative to the working directory)."""
+    updates: dict = {}
+    for key in PATH_KEYS:
+        if any(key[:n] in sources for n in range(1, len(key) + 1)):
+            continue
+        value: Any = spec
+        for part in key:
+            value = getattr(value, part, None)
+        if value is None or Path(value).is_absolute():
+            continue
+        node = updates
+        for part in key[:-1]:
+            node = node.setdefault(part, {})
+        node[key[-1]] = str(folder / value)
+    return updated(spec, updates, file) if updates else spec
+
+
 def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> None:
-    """Check that the files a scenario names exist and are what they claim to be."""
+    """Pre-flight checks of a resolved spec, before any work starts or anything is written.
+
+    The work it asks for fits the budgets (`check_budgets`), and the files it names exist
+    and are what they claim to be: the DEM (``sim.dem.check_dem``) and, for the network
+    detector, the ONNX model with its metadata (``hda.network.check_model``; null = the
+    shipped model).
+
+    Args:
+        spec: the resolved spec (paths as the run will open them).
+        file: the scenario file (or pseudo-source) named in errors.
+        lines: key path -> line in ``file`` (from the YAML), for the error's line.
+
+    Raises:
+        InputError: naming ``file``, the key and, where known, its line.
+    """
+    lines = lines or {}
+    check_budgets(spec, file, lines)
+    if spec.hda.selector == "hda" and spec.hda.detector == "network":
+        from hda.network import ModelError, check_model  # local: network scenarios only
+
+        try:
+            check_model(spec.hda.model_path)
+        except ModelError as e:
+            line = lines.get(("hda", "model_path"))
+            raise InputError(file, "hda.model_path", str(e), line) from None
     if spec.terrain.source != "dem" or spec.terrain.dem is None:
         return
     from sim.dem import check_dem  # local: only DEM scenarios need it
 
     key = ("terrain", "dem", "path")
-    line = (lines or {}).get(key)
     try:
         check_dem(spec.terrain)
     except (OSError, ValueError) as e:
-        raise InputError(file, ".".join(key), str(e), line) from None
+        raise InputError(file, ".".join(key), str(e), lines.get(key)) from None
 
 
 def json_schema() -> dict:
