@@ -5,6 +5,7 @@ import json
 import cv2
 import numpy as np
 
+from hda import labels as L
 from sim.cli import main
 
 
@@ -26,7 +27,7 @@ def test_render_writes_the_first_frame_with_its_truth(tmp_path, capsys):
     depth = np.load(out / "depth.npy", allow_pickle=False)
     assert depth.shape == (240, 320) and 450 < np.median(depth) < 700
     labels = cv2.imread(str(out / "labels.png"), cv2.IMREAD_UNCHANGED)
-    assert labels.shape == (240, 320) and labels.max() <= 4
+    assert labels.shape == (240, 320) and set(np.unique(labels)) <= set(L.LABEL_NAMES)
     cam = json.loads((out / "camera.json").read_text())
     assert np.allclose(np.array(cam["K"])[0, 0], 7363.6 * 320 / 2592)
     assert len(cam["R_WC"]) == 3 and len(cam["r_W_m"]) == 3

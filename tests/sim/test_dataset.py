@@ -30,7 +30,7 @@ def test_dataset_two_images(tmp_path):
         img = cv2.imread(str(out / "images" / f"{i}.png"))
         lab = cv2.imread(str(out / "labels" / f"{i}.png"), cv2.IMREAD_UNCHANGED)
         assert img.shape == (768, 1024, 3) and lab.shape == (768, 1024) and lab.dtype == np.uint8
-        assert lab.max() <= L.SLOPE
+        assert set(np.unique(lab)) <= set(L.LABEL_NAMES)  # the classes, or UNKNOWN
         meta = json.loads((out / "meta" / f"{i}.json").read_text())
         assert meta["split"] == split_of_seed(meta["terrain_seed"])
         assert np.array(meta["K"]).shape == (3, 3) and np.array(meta["R_WC"]).shape == (3, 3)
