@@ -1124,7 +1124,7 @@ def _rock_estimate(t: TerrainSpec, fine_side_m: float) -> tuple[float, float]:
     table) over the fine area, the zone's abundance over its disc, plus fresh craters'
     ejecta.
     """
-    from sim.terrain import _rock_table  # local: sim.terrain imports this module
+    from sim.terrain import rock_table  # local: sim.terrain imports this module
 
     p = t.fine_posting_m
 
@@ -1152,7 +1152,7 @@ def _rock_estimate(t: TerrainSpec, fine_side_m: float) -> tuple[float, float]:
     for k, area in layers:
         if k <= 0:
             continue
-        d, cum = _rock_table(k, t.rocks.d_min_m, t.rocks.d_max_m)
+        d, cum = rock_table(k, t.rocks.d_min_m, t.rocks.d_max_m)
         count = np.diff(cum) * area * ejecta
         n_rocks += float(np.sum(count))
         nodes += float(np.sum(count * stamp_nodes(0.5 * (d[1:] + d[:-1]))))

@@ -805,7 +805,7 @@ def rock_number_density(k: float, d_m: np.ndarray) -> np.ndarray:
     return k * q * np.exp(-q * d_m) * 4.0 / (np.pi * d_m**2)
 
 
-def _rock_table(k: float, d_min: float, d_max: float) -> tuple[np.ndarray, np.ndarray]:
+def rock_table(k: float, d_min: float, d_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Diameters and the cumulative number of rocks per m^2 below each (trapezoid rule)."""
     d = np.geomspace(d_min, d_max, _ROCK_TABLE_POINTS)
     n = rock_number_density(k, d)
@@ -869,7 +869,7 @@ def _sample_rocks(rs, k: float, rng: np.random.Generator, fine: Grid, cr: _Crate
     """Golombek-Rapp rocks of abundance k over the fine grid, plus fresh-crater ejecta."""
     if k <= 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    table_d, table_cum = _rock_table(k, rs.d_min_m, rs.d_max_m)
+    table_d, table_cum = rock_table(k, rs.d_min_m, rs.d_max_m)
     per_m2 = table_cum[-1]
     area = (fine.x_max_m - fine.x0_m) * (fine.y_max_m - fine.y0_m)
     n = rng.poisson(per_m2 * area)
