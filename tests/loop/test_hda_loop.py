@@ -67,8 +67,15 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
         assert abs(s.slope_deg - truth.slope_deg) <= 2.0, (s.centre_W, s.slope_deg, truth.slope_deg)
 
 
-# Measured with the shipped model (README, Results); a floor just below it.
-NETWORK_TOP_SITE_SAFE_OF_20 = 14
+# Measured on the corrected truth (exact shadows, UNKNOWN beyond the fine terrain;
+# README, Results); floors just below the measurements. The truth-label HDA lost sites to
+# the exact shadows: where shadow covers more of the ground (SHADOW is a hazard, as in the
+# paper), the free regions break up into pieces smaller than the VFDE, and in the seeds
+# where no candidate passes the HDA flies to the ILS. Measured 14 / 20 top sites truly safe
+# (19 on the former truth) and 8 / 10 landings (10 before).
+NETWORK_TOP_SITE_SAFE_OF_20 = 13  # measured 14 (15 on the former truth)
+LABELS_TOP_SITE_SAFE_OF_20 = 13  # measured 14
+LABELS_LANDED_OF_10 = 7  # measured 8
 
 
 def _top_site_truly_safe(seed: int, *detectors: str) -> dict[str, bool]:
@@ -95,11 +102,11 @@ def test_labels_top_site_on_hazardous_is_truly_safe():
 
 
 @pytest.mark.slow
-def test_labels_top_site_truly_safe_for_19_of_20_seeds():
+def test_labels_top_site_truly_safe_for_most_of_20_seeds():
     runs = [_top_site_truly_safe(k, "labels", "classical", "network") for k in range(20)]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
     print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
-    assert n["labels"] >= 19
+    assert n["labels"] >= LABELS_TOP_SITE_SAFE_OF_20
     assert n["network"] >= NETWORK_TOP_SITE_SAFE_OF_20
 
 
@@ -111,13 +118,13 @@ def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_hda_lands_on_hazardous_for_9_of_10_seeds():
+def test_hda_lands_on_hazardous_for_most_of_10_seeds():
     ok = [
         fly("scenarios/hazardous.yaml", "hda.detector=labels", f"seed={k}")["success"]
         for k in range(10)
     ]
     print(f"\nHDA (labels) on hazardous.yaml: {sum(ok)}/10 landed")
-    assert sum(ok) >= 9
+    assert sum(ok) >= LABELS_LANDED_OF_10
 
 
 def test_network_lands_on_hazardous_and_records_its_mask_and_boxes(tmp_path):
