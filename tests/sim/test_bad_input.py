@@ -11,14 +11,12 @@ the scenario's folder, and SIGTERM during a run.
 
 import glob
 import os
-import resource
 import shutil
 import signal
 import stat
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -105,36 +103,49 @@ VALIDATE_CASES = [
 ]
 
 
+# Runs the command as its own child and reports that child's peak RSS. Linux carries a
+# process's peak RSS across fork and exec (ru_maxrss keeps the forked image's high-water
+# mark), so a child forked straight from pytest, grown by the suite to over 1 GB, would
+# report pytest's peak, not its own. This probe is small when it forks.
+_PROBE = """
+import os, resource, sys
+limit, report = int(sys.argv[1]), sys.argv[2]
+pid = os.fork()
+if pid == 0:
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    os.execv(sys.executable, [sys.executable, *sys.argv[3:]])
+_, status, usage = os.wait4(pid, 0)
+open(report, "w").write(str(usage.ru_maxrss * 1024))
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
+
+
 def lander(args, cwd=ROOT, timeout_s=60.0):
     """Run `python -m sim.cli ARGS`; (exit status, stdout, stderr, peak RSS bytes, wall s)."""
-
-    def limit():
-        resource.setrlimit(
-            resource.RLIMIT_AS, (ADDRESS_SPACE_LIMIT_BYTES, ADDRESS_SPACE_LIMIT_BYTES)
-        )
-
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+    with (
+        tempfile.TemporaryFile("w+") as out,
+        tempfile.TemporaryFile("w+") as err,
+        tempfile.TemporaryDirectory() as tmp,
+    ):
+        report = Path(tmp) / "rss"
+        cmd = [sys.executable, "-c", _PROBE, str(ADDRESS_SPACE_LIMIT_BYTES), str(report),
+               "-m", "sim.cli", *map(str, args)]  # fmt: skip
         t0 = time.perf_counter()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "sim.cli", *map(str, args)],
-            cwd=cwd,
-            env=env,
-            stdout=out,
-            stderr=err,
-            preexec_fn=limit,
+            cmd, cwd=cwd, env=env, stdout=out, stderr=err, start_new_session=True
         )
-        killer = threading.Timer(timeout_s, proc.kill)
-        killer.start()
         try:
-            _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak RSS
-        finally:
-            killer.cancel()
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)  # the probe and the command it runs
+            proc.wait()
+            raise
         wall_s = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        rss = int(report.read_text())
         out.seek(0)
         err.seek(0)
-        return proc.returncode, out.read(), err.read(), usage.ru_maxrss * 1024, wall_s
+        return proc.returncode, out.read(), err.read(), rss, wall_s
 
 
 def assert_refused(result, words, out: Path | None = None):
