@@ -531,7 +531,7 @@ def _cli(argv, capsys):
 
 
 @pytest.mark.parametrize("fmt", ["geotiff_lzw_tiled", "geotiff_int16_cm", "pds3_float32", "isis3"])
-def test_validate_and_render_accept_each_format(tmp_path, capsys, fmt):
+def test_validate_render_and_run_accept_each_format(tmp_path, capsys, fmt):
     z = known_dem(CLI_SIDE, CLI_SIDE, CLI_POSTING)
     dem_path, _ = make_raster(fmt, tmp_path, z, CLI_POSTING)
     scenario = _scenario(tmp_path, dem_path)
@@ -545,6 +545,12 @@ def test_validate_and_render_accept_each_format(tmp_path, capsys, fmt):
     }
     depth = np.load(frame / "depth.npy", allow_pickle=False)
     assert depth.shape == (120, 160) and 450 < np.median(depth) < 700
+    run = tmp_path / "run"
+    argv = ["run", scenario, "--out", run, *SMALL_CAMERA, "--set", "sim.record=false"]
+    code, out, err = _cli(argv, capsys)
+    assert code == 0, err
+    s = json.loads((run / "summary.json").read_text())
+    assert "sim_error" not in s["failure_modes"] and s["touchdown"]["time_s"] > 30.0, s
 
 
 def test_run_flies_over_a_geotiff_dem(tmp_path, capsys):
