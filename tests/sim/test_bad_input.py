@@ -53,7 +53,8 @@ SCENARIO_CASES = [
         "r: &r 1\nseed: [" + ", ".join(["*r"] * (MAX_YAML_ALIASES + 1)) + "]\n",
         ["aliases"],
     ),
-    ("deep_nesting", "a: " + "[" * 100_000 + "]" * 100_000 + "\n", ["nested"]),
+    # Refused by our depth limit, or first by PyYAML's own where it has one (6.0.5 does).
+    ("deep_nesting", "a: " + "[" * 100_000 + "]" * 100_000 + "\n", ["nest"]),
     ("file_too_big", "terrain:\n  placed_rocks:\n" + ROCK * 200_000, ["bytes"]),
     ("too_many_placed_rocks", "terrain:\n  placed_rocks:\n" + ROCK * 10_001, ["placed_rocks"]),
     ("terrain_1e7_m", "terrain:\n  extent_m: 1.0e7\n", ["terrain.extent_m", "limit"]),
