@@ -95,3 +95,31 @@ def format_table(d: dict) -> str:
             f"{s:<14}{1e3 * v['mean_s']:>14.1f}{1e3 * v['std_s']:>10.1f}{1e3 * v['max_s']:>10.1f}"
         )
     return "\n".join(lines)
+
+
+# The paper's Table 1 (averages over 100 runs; DESIGN.md section 4).
+PAPER_TABLE1_MS = {
+    "nn_xeon_k6000": 3223.0,  # NN inference, Xeon + Quadro K6000 desktop
+    "nn_raspberry_pi_4b": 2867.0,  # NN inference, Raspberry Pi 4B+
+    "mask_quadtree": 100.0,  # hazard mask plus quadtree, "about 100 ms"
+}
+
+
+def format_paper_table1(network_ms: float, mask_quadtree_ms: float) -> str:
+    """The paper's Table 1 beside ours, with the ratio paper / ours (> 1: we are faster).
+
+    Args:
+        network_ms: our hazard network per frame at the paper's input (1024 px long side),
+            pre- and post-processing included.
+        mask_quadtree_ms: our hazard mask plus quadtree site finding on one frame.
+    """
+    p = PAPER_TABLE1_MS
+    rows = [
+        ("NN inference (Xeon + K6000)", p["nn_xeon_k6000"], network_ms),
+        ("NN inference (Raspberry Pi 4B+)", p["nn_raspberry_pi_4b"], network_ms),
+        ("mask + quadtree", p["mask_quadtree"], mask_quadtree_ms),
+    ]
+    out = [f"{'paper Table 1':<34}{'paper ms':>10}{'ours ms':>10}{'paper/ours':>12}"]
+    for name, paper, ours in rows:
+        out.append(f"{name:<34}{paper:>10.1f}{ours:>10.1f}{paper / ours:>11.1f}x")
+    return "\n".join(out)

@@ -103,11 +103,16 @@ def bench_hda(args) -> int:
     spec = _spec(args)
     frames, _ = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
+    mask_quadtree_ms = None
     for finder in ("quadtree", "distance"):
         for n_features in (HdaConfig().n_orb_features, spec.hda.sfm_features):
             cfg = HdaConfig(detector="labels", site_finder=finder, n_orb_features=n_features)
             print(f"-- site finder {finder}, {n_features} ORB features")
-            print(format_table(run(n_runs=n_runs, frames=frames, config=cfg)))
+            d = run(n_runs=n_runs, frames=frames, config=cfg)
+            print(format_table(d))
+            if finder == "quadtree" and mask_quadtree_ms is None:
+                st = d["stages"]
+                mask_quadtree_ms = 1e3 * (st["mask"]["mean_s"] + st["site_finding"]["mean_s"])
     from hda.bench import bench_quadtree_shifts
 
     rows, hazard = bench_quadtree_shifts(frames)
@@ -117,9 +122,14 @@ def bench_hda(args) -> int:
     from hda.network import ModelError, bench_network
 
     try:
-        bench_network(None, width=1024, height=768, threads=2, log=print)
+        net = bench_network(None, width=1024, height=768, threads=2, log=print)
     except ModelError as e:
         print(f"network bench skipped: {e}")
+        return 0
+    from hda.bench import format_paper_table1
+
+    print("-- the paper's Table 1 beside ours (network: 1024 x 768, 2 threads, per frame)")
+    print(format_paper_table1(net["network_detect_ms"], mask_quadtree_ms))
     return 0
 
 

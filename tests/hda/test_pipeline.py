@@ -134,3 +134,15 @@ def test_bench_quadtree_shifts(approach):
     assert 0.0 < hazard < 1.0
     assert rows[1][3] >= 1  # this window has free area: the pooled grids find some
     assert all(r[2] > 0 for r in rows)
+
+
+def test_paper_table1_stands_beside_ours_with_the_ratio():
+    from hda.bench import PAPER_TABLE1_MS, format_paper_table1
+
+    text = format_paper_table1(network_ms=80.0, mask_quadtree_ms=4.0)
+    lines = text.splitlines()
+    assert len(lines) == 4
+    assert PAPER_TABLE1_MS["nn_xeon_k6000"] == 3223.0  # DESIGN.md section 4
+    assert "3223.0" in lines[1] and "80.0" in lines[1] and "40.3x" in lines[1]  # 3223 / 80
+    assert "2867.0" in lines[2] and "35.8x" in lines[2]
+    assert "100.0" in lines[3] and "4.0" in lines[3] and "25.0x" in lines[3]
