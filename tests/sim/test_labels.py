@@ -96,6 +96,8 @@ def test_no_frame_of_the_imaging_window_shows_ground_without_truth(scenario, tmp
         on_fine = (row >= 0) & (row < g.ny) & (col >= 0) & (col < g.nx)
         assert (lab[~on_fine] == L.UNKNOWN).all()
         assert not (lab[on_fine] == L.UNKNOWN).any()  # procedural terrain: truth everywhere
+    shares = [f"{100 * (lab == L.UNKNOWN).mean():.2f} %" for _, lab in frames]
+    print(f"\n{scenario.stem}: UNKNOWN pixels per imaging-window frame: {shares}")
 
 
 @pytest.mark.parametrize("scenario", ["nominal", "hazardous"])
