@@ -16,6 +16,7 @@ import uuid
 from pathlib import Path
 from urllib.parse import quote
 
+import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -355,8 +356,10 @@ def depth_cloud_W(frame, stride_px: int) -> tuple[np.ndarray, np.ndarray]:
     return p_W[ok].astype(np.float32), colors[ok]
 
 
-# MuJoCo geom types drawn in the 3D view (mjtGeom values: sphere 2, capsule 3, cylinder 5).
-_GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_CYLINDER = 2, 3, 5
+# MuJoCo geom types drawn in the 3D view.
+_GEOM_SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
+_GEOM_CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
+_GEOM_CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
 
 
 def log_lander_body(rec, world) -> None:

@@ -81,6 +81,7 @@ def test_replay_web_shows_the_rgb_frame_in_chromium_and_stops_with_its_process(
             return score[-1] >= _SAME_PICTURE_NCC
 
         browser.screenshot(urls[0], shot, settle_s=10.0, until=rgb_on_screen, timeout_s=300)
+        print(f"\ncamera view against the recorded RGB frame: NCC {max(score):.3f}")
         assert score and score[-1] >= _SAME_PICTURE_NCC, (
             f"the viewer never showed the camera's RGB frame (best NCC {max(score):.2f}); "
             f"screenshot: {shot}"
