@@ -285,11 +285,18 @@ def _chosen(record) -> str:
     return "Chosen"
 
 
+def _resumed(record) -> str:
+    n = int(record.get("resumed") or 0)
+    return f" (resumed {n} time{'s' if n != 1 else ''} from its checkpoint)" if n else ""
+
+
 def _init(record) -> str:
     if not record.get("init"):
         return "from random initialisation, "
     return (
-        f"starting from the weights `{record['init']}` ({record.get('init_note', 'fine-tuned')}), "
+        f"starting from the weights `{record['init']}` ({record.get('init_note', 'fine-tuned')}"
+        + ("; BatchNorms folded by the export and frozen" if record.get("frozen_batchnorm") else "")
+        + "), "
     )
 
 
@@ -383,7 +390,7 @@ viewpoints per terrain. Splits by terrain seed (last digit 8 val, 9 test).
 Terrain seeds: {json.dumps(record.get("terrain_seeds"))}. Training images: {record.get("train_images")}.
 
 ## Training
-`{record.get("command")}`: {record.get("steps")} steps, batch {record.get("batch")}, random crops
+`{record.get("command")}`: {record.get("steps")} steps{_resumed(record)}, batch {record.get("batch")}, random crops
 {record.get("crop")}, AdamW lr {record.get("lr")} (warm-up + cosine over the time budget),
 {_init(record)}{record.get("loss", "class-weighted cross-entropy + 0.5 soft Dice over the hazard classes")}
 (class weights {[round(w, 2) for w in record.get("class_weights", [])]}),

@@ -369,13 +369,20 @@ def train(
     safe_w: float = 1.0,
     hazard_w: float = 3.0,
     class_scale: dict | None = None,
+    resume: bool = False,
+    checkpoint_every_s: float = 300.0,
 ) -> dict:
     """Train, export, calibrate, evaluate; returns the training record (also in the card).
 
-    init: a state dict (.pt) to start from (fine-tuning); refresh_every: every so many
+    init: a state dict (.pt) or an exported model (.onnx, see `hda.train.warmstart`; its
+    BatchNorms stay frozen) to start from (fine-tuning); refresh_every: every so many
     steps, add the training images that appeared in data_dir/meta since the start (a
     dataset still being rendered); safe_w, hazard_w: the binary safe-vs-hazard term;
-    class_scale: factors on the computed class weights ({"crater": 1.5})."""
+    class_scale: factors on the computed class weights ({"crater": 1.5}).
+    Every checkpoint_every_s, and when SIGINT or SIGTERM stops it, the run is saved to
+    `checkpoint_path(out_path)` (weights, optimiser, step, time, sampler state); resume=True
+    continues from there within the same step or time budget (TrainingInterrupted is
+    raised after an interrupt, once the checkpoint is written)."""
     torch = require_torch()
     torch.set_num_threads(int(threads))
     torch.manual_seed(seed)
@@ -390,17 +397,35 @@ def train(
     train_ids: list = []
     sampler = CropSampler(imgs, labs, crop, seed)
     model = HazardNet(N_CLASSES, width, fpn_ch)
-    if init:
+    frozen_bn = bool(init) and str(init).endswith(".onnx")
+    if frozen_bn:
+        from hda.train.warmstart import load_onnx_weights
+
+        err = load_onnx_weights(torch, model, init)
+        log(f"initialised from {init} (folded BatchNorms, frozen; max diff {err:.1e})")
+    elif init:
         model.load_state_dict(torch.load(str(init), weights_only=True))  # never unpickle
         log(f"initialised from {init}")
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     loss_fn = make_loss(torch, weights, safe_w, hazard_w)
     budget_s = minutes * 60.0 if minutes else None
-    t0 = time.perf_counter()
-    step, losses = 0, []
+    ckpt = checkpoint_path(out_path)
+    step, losses, prior_s, resumes = 0, [], 0.0, 0
+    if resume:
+        step, prior_s, losses, resumes = _load_checkpoint(torch, ckpt, model, opt, sampler)
+        log(f"resumed {ckpt} at step {step} ({prior_s:.0f} s trained before)")
+    t0 = time.perf_counter() - prior_s
+    last_save = time.perf_counter()
     warm = 50
+    stop = _StopFlag()
     while True:
         el = time.perf_counter() - t0
+        if stop.signum or time.perf_counter() - last_save >= checkpoint_every_s:
+            _save_checkpoint(torch, ckpt, model, opt, sampler, step, el, losses, resumes)
+            last_save = time.perf_counter()
+            if stop.signum:
+                stop.restore()
+                raise TrainingInterrupted(stop.signum, step, ckpt)
         frac = max(step / steps if steps else 0.0, el / budget_s if budget_s else 0.0)
         if frac >= 1.0:
             break
@@ -414,6 +439,10 @@ def train(
                 train_ids += nid
                 log(f"step {step}: +{len(ni)} training images ({len(sampler.imgs)} in all)")
         model.train()
+        if frozen_bn:
+            from hda.train.warmstart import freeze_batchnorm
+
+            freeze_batchnorm(torch, model)
         x, y = sampler.sample(batch)
         loss = loss_fn(model(torch.from_numpy(x)), torch.from_numpy(y))
         opt.zero_grad()
@@ -426,7 +455,9 @@ def train(
                 f"step {step} loss {np.mean(losses[-50:]):.4f} lr {opt.param_groups[0]['lr']:.2e} "
                 f"{time.perf_counter() - t0:.0f} s"
             )
+    stop.restore()
     train_s = time.perf_counter() - t0
+    _save_checkpoint(torch, ckpt, model, opt, sampler, step, train_s, losses, resumes)
     n_seeds = {
         s: json.loads((Path(data_dir) / "splits.json").read_text())[s]["terrain_seeds"]
         for s in ("train", "val", "test")
@@ -462,6 +493,8 @@ def train(
             f"focal (gamma 2) binary safe-vs-hazard cross-entropy with hazard pixels weighted {hazard_w}"
         ),
         "steps": step,
+        "resumed": resumes,
+        "frozen_batchnorm": frozen_bn,
         "batch": batch,
         "crop": list(crop),
         "lr": lr,
@@ -496,6 +529,76 @@ def train(
     return record
 
 
+def checkpoint_path(out_path) -> Path:
+    """Where training keeps its checkpoint: next to the model, `<name>.ckpt.pt`."""
+    return Path(out_path).with_suffix(".ckpt.pt")
+
+
+class TrainingInterrupted(Exception):
+    """SIGINT or SIGTERM stopped training after the checkpoint was written."""
+
+    def __init__(self, signum: int, step: int, checkpoint: Path):
+        super().__init__(f"interrupted at step {step}; checkpoint {checkpoint}")
+        self.signum, self.step, self.checkpoint = signum, step, checkpoint
+
+
+class _StopFlag:
+    """Turns SIGINT / SIGTERM into a flag the training loop checks between steps (main
+    thread only; elsewhere the signals keep their handlers)."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.signum = 0
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._set)
+
+    def _set(self, signum, frame):
+        self.signum = signum
+
+    def restore(self):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+
+def _save_checkpoint(torch, path, model, opt, sampler, step, train_s, losses, resumes):
+    state = {
+        "model": model.state_dict(),
+        "opt": opt.state_dict(),
+        "step": int(step),
+        "train_s": float(train_s),
+        "losses": [float(v) for v in losses[-50:]],
+        "resumes": int(resumes),
+        # JSON text: the checkpoint holds only tensors, numbers and strings (weights_only load)
+        "sampler": json.dumps(sampler.rng.bit_generator.state),
+    }
+    tmp = Path(path).with_name(Path(path).name + ".partial")
+    torch.save(state, str(tmp))
+    tmp.replace(path)
+
+
+def _load_checkpoint(torch, path, model, opt, sampler):
+    """Restore a checkpoint; returns (step, train_s, losses, resumes + 1)."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint to resume (train without --resume)")
+    state = torch.load(str(path), weights_only=True)  # never unpickle
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["opt"])
+    sampler.rng.bit_generator.state = json.loads(state["sampler"])
+    return (
+        int(state["step"]),
+        float(state["train_s"]),
+        list(state["losses"]),
+        int(state["resumes"]) + 1,
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="lander train", description=__doc__.splitlines()[0])
     add_arguments(ap)
@@ -526,7 +629,16 @@ def add_arguments(ap) -> None:
     ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0, help="seed of weights, crops and batches")
-    ap.add_argument("--init", default=None, help="state dict (.pt) to start from (fine-tune)")
+    ap.add_argument(
+        "--init",
+        default=None,
+        help="weights to start from (fine-tune): a state dict (.pt) or an exported model (.onnx)",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run whose checkpoint (<out>.ckpt.pt) is next to --out, with the same options",
+    )
     ap.add_argument(
         "--refresh-every",
         type=int,
@@ -597,8 +709,12 @@ def run(args) -> int:
             safe_w=args.safe_weight,
             hazard_w=args.hazard_weight,
             class_scale=class_scale,
+            resume=args.resume,
         )
-    except (ImportError, ModelError) as e:
+    except TrainingInterrupted as e:
+        print(f"lander train: {e}; continue with the same command and --resume", file=sys.stderr)
+        return 128 + e.signum
+    except (ImportError, ModelError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"trained {rec['steps']} steps in {rec['train_s']:.0f} s -> {args.out}")

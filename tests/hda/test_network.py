@@ -341,3 +341,49 @@ def test_evaluate_at_another_operating_point(tmp_path):
     always = evaluate(tmp_path / "ds", None, "val", classical=False, safe_bias=-100.0)
     assert never["network"]["safe_recall"] == 0.0 and never["network"]["site_precision"] is None
     assert always["network"]["safe_recall"] == 1.0
+
+
+def test_training_resumes_from_its_checkpoint_as_if_never_stopped(tmp_path):
+    """4 steps in one go, and a run SIGTERMed after step 1 then resumed, give the same
+    weights: the checkpoint holds weights, optimiser, step and the crop sampler's state."""
+    import signal
+
+    torch = pytest.importorskip("torch", reason="training needs the train extra")
+    from hda.train.train import TrainingInterrupted, _load_checkpoint, checkpoint_path, train
+
+    _tiny_dataset(tmp_path / "ds")
+    kw = dict(steps=4, minutes=None, batch=2, crop=(64, 64), threads=1)
+    whole = train(tmp_path / "ds", tmp_path / "a.onnx", log=lambda *a: None, **kw)
+
+    def term_after_step_1(msg):
+        if msg.startswith("step 1 "):
+            signal.raise_signal(signal.SIGTERM)  # the handler only sets a flag
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train(tmp_path / "ds", tmp_path / "b.onnx", log=term_after_step_1, **kw)
+    assert stopped.value.step == 1 and not (tmp_path / "b.onnx").exists()
+    assert signal.getsignal(signal.SIGTERM) is before  # the old handler is back
+    resumed = train(tmp_path / "ds", tmp_path / "b.onnx", resume=True, log=lambda *a: None, **kw)
+    assert whole["steps"] == resumed["steps"] == 4 and resumed["resumed"] == 1
+    a = torch.load(tmp_path / "a.pt", weights_only=True)
+    b = torch.load(tmp_path / "b.pt", weights_only=True)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6)
+    assert checkpoint_path(tmp_path / "b.onnx") == tmp_path / "b.ckpt.pt"
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        _load_checkpoint(torch, tmp_path / "none.ckpt.pt", None, None, None)
+
+
+def test_warm_start_from_the_shipped_onnx_model_is_exact():
+    """The exporter folds BatchNorms into the convolutions; loading them back gives a torch
+    model that computes what onnxruntime computes on the shipped model."""
+    torch = pytest.importorskip("torch", reason="training needs the train extra")
+    pytest.importorskip("onnx")
+    from hda.train.model import HazardNet
+    from hda.train.warmstart import load_onnx_weights
+
+    model = HazardNet()
+    assert load_onnx_weights(torch, model, DEFAULT_MODEL) < 1e-4
+    with pytest.raises(ValueError, match="convolutions"):
+        load_onnx_weights(torch, HazardNet(width=0.25, fpn_ch=32).head, DEFAULT_MODEL)
