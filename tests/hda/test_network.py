@@ -386,4 +386,6 @@ def test_warm_start_from_the_shipped_onnx_model_is_exact():
     model = HazardNet()
     assert load_onnx_weights(torch, model, DEFAULT_MODEL) < 1e-4
     with pytest.raises(ValueError, match="convolutions"):
-        load_onnx_weights(torch, HazardNet(width=0.25, fpn_ch=32).head, DEFAULT_MODEL)
+        load_onnx_weights(torch, torch.nn.Sequential(torch.nn.Conv2d(3, 5, 1)), DEFAULT_MODEL)
+    with pytest.raises(ValueError, match="Conv"):
+        load_onnx_weights(torch, HazardNet(width=0.75), DEFAULT_MODEL)
