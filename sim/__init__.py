@@ -1,4 +1,6 @@
-"""The world and the harness: terrain, lander, camera, closed loop, outcome judging, CLI.
+"""The testbed around the flight software: `sim.world` (terrain, MuJoCo, camera, truth),
+`sim.harness` (the closed loop, one run, the judge, recording), `sim.campaign` (Monte
+Carlo), the scenario files (`sim.scenario`) and the `lander` command line (`sim.cli`).
 
 Importing ``sim`` sets ``MUJOCO_GL=egl`` when it is unset or empty, so off-screen
 rendering works on headless machines (Mesa's llvmpipe).

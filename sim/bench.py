@@ -26,9 +26,9 @@ def _ok(value: float, target: float) -> str:
 
 def bench_render(args) -> int:
     """World build time and frame times at 1024 x 768 and 2592 x 1944."""
-    from sim.build import build
-    from sim.camera import Camera
-    from sim.physics import Physics
+    from sim.world.build import build
+    from sim.world.camera import Camera
+    from sim.world.physics import Physics
 
     repeats = args.repeats or 5
     print(f"render bench: {args.scenario or DEFAULT_SCENARIO}, median of {repeats} frames")
@@ -62,10 +62,10 @@ def bench_render(args) -> int:
         print(
             f"    frame RGB {rgb * 1000:.0f} ms (target <= {target} s {_ok(rgb, target)}), RGB+depth+seg {full * 1000:.0f} ms"
         )
-    # Cast shadows (sim.shadows; part of the world build and of the truth labels) at the
+    # Cast shadows (sim.world.shadows; part of the world build and of the truth labels) at the
     # scenario's sun and at a low oblique sun, the costly case (the march's length grows
     # as 1 / tan(elevation); a sun along the grid's axes is cheaper). Their accuracy:
-    # python -m sim.shadows --validate.
+    # python -m sim.world.shadows --validate.
     light = built.spec.lighting
     cost = []
     for elev, az in ((light.sun_elevation_deg, light.sun_azimuth_deg), (5.0, 37.0)):
@@ -97,7 +97,7 @@ def bench_hda(args) -> int:
     from hda.bench import bench_hda as run
     from hda.bench import format_table
     from hda.config import HdaConfig
-    from sim.window import render_imaging_window
+    from sim.harness.window import render_imaging_window
 
     n_runs = args.repeats or 100
     spec = _spec(args)
@@ -135,7 +135,7 @@ def bench_hda(args) -> int:
 
 def bench_loop(args) -> int:
     """Wall time of one nominal run split into its stages; physics real-time factor."""
-    from sim.runner import run_one
+    from sim.harness.runner import run_one
 
     spec = _spec(args)
     with tempfile.TemporaryDirectory() as tmp:
@@ -158,7 +158,7 @@ def bench_loop(args) -> int:
 
 def bench_mc(args) -> int:
     """Runs per minute with 1 and 2 local workers and a 2-worker Dask LocalCluster."""
-    from sim.montecarlo import bench_mc as run
+    from sim.campaign.montecarlo import bench_mc as run
 
     spec = _spec(args, ["camera.width_px=1024", "camera.height_px=768"])
     n = args.repeats or 4

@@ -106,7 +106,7 @@ def check_out_dir(path: str | Path, option: str = "--out") -> Path:
 
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
-    from sim.montecarlo import check_dispersion_ranges
+    from sim.campaign.montecarlo import check_dispersion_ranges
 
     spec = _load(args)
     try:  # only `lander mc` draws the dispersions (`lander run` ignores them): check here
@@ -128,7 +128,7 @@ def cmd_schema(args) -> int:
 def cmd_render(args) -> int:
     spec = _load(args)  # the input first: bad input costs no heavy import
     out_dir = check_out_dir(args.out)
-    from sim.render import render_first_frame
+    from sim.harness.render import render_first_frame
 
     out = render_first_frame(spec, out_dir)
     print(f"wrote {out}")
@@ -138,7 +138,7 @@ def cmd_render(args) -> int:
 def cmd_run(args) -> int:
     spec = _load(args)  # the input first: bad input costs no heavy import
     out_dir = check_out_dir(args.out)
-    from sim.runner import outcome_line, run_cli
+    from sim.harness.runner import outcome_line, run_cli
 
     summary = run_cli(spec, out_dir, scenario_file=args.scenario)
     print(outcome_line(summary))
@@ -152,7 +152,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from sim.recording import replay
+    from sim.harness.recording import replay
 
     return replay(
         Path(args.rrd),
@@ -234,9 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--grpc-port", type=int, default=9876, help="port the viewer's data comes from (--web)"
     )
-    s.add_argument(
-        "--bind", default="127.0.0.1", help="address the web viewer listens on (--web)"
-    )
+    s.add_argument("--bind", default="127.0.0.1", help="address the web viewer listens on (--web)")
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("bench", help="benchmarks (numbers for README.md)")

@@ -32,7 +32,7 @@ from hda.network import class_boxes
 
 IMAGE_W, IMAGE_H = 1024, 768
 CATEGORIES = [{"id": L.ROCK, "name": "rock"}, {"id": L.CRATER, "name": "crater"}]
-# A rock's truth is listed when it stands at least this high (sim.labels' threshold).
+# A rock's truth is listed when it stands at least this high (sim.world.labels' threshold).
 MIN_ROCK_HEIGHT_M = 0.2
 MIN_ROCK_DIAMETER_M = 0.3
 
@@ -135,7 +135,7 @@ def _spec_for(base, seed: int, var: dict, vp: dict | None = None, size=(IMAGE_W,
 def _project_truth(terrain, frame, label: np.ndarray) -> tuple[list, list]:
     """Truth rocks (tall, >= 0.3 m) and hazardous craters in view, with pixel centre and
     size."""
-    from sim.labels import hazardous_craters
+    from sim.world.labels import hazardous_craters
 
     h, w = label.shape
     K = frame.K
@@ -237,11 +237,11 @@ def generate(
     Raises:
         InputError: bad arguments (`check_arguments`), before anything is written.
     """
-    from sim.build import build
-    from sim.camera import Camera
-    from sim.labels import TruthLabeller
-    from sim.physics import Physics
     from sim.scenario import load_scenario
+    from sim.world.build import build
+    from sim.world.camera import Camera
+    from sim.world.labels import TruthLabeller
+    from sim.world.physics import Physics
 
     check_arguments(n, scenario, views_per_world, base_seed, size)
     base = load_scenario(scenario, ())

@@ -17,10 +17,10 @@ from pathlib import Path
 
 from sim.errors import InputError
 
-# `sim.montecarlo.MAX_RUNS` and `DEFAULT_RUN_FN`, repeated so that building the parser
+# `sim.campaign.montecarlo.MAX_RUNS` and `DEFAULT_RUN_FN`, repeated so that building the parser
 # imports nothing heavy (a test keeps them equal).
 MAX_RUNS = 1_000_000
-DEFAULT_RUN_FN = "sim.runner:run_one"
+DEFAULT_RUN_FN = "sim.harness.runner:run_one"
 
 SUBCOMMANDS = ("run", "report")
 
@@ -184,14 +184,14 @@ def resume_command(args, out: Path) -> str:
 def main(args) -> int:
     """Run or resume a campaign (``mc run``), or rewrite its report (``mc report``)."""
     if args.mc_command == "report":
-        from sim.report import write_report
+        from sim.campaign.report import write_report
 
         d = Path(args.dir)
         if not (d / "campaign.json").is_file():
             raise InputError(str(d), "", "not a campaign folder (no campaign.json)")
         print(f"wrote {write_report(d)}")
         return 0
-    from sim.montecarlo import (
+    from sim.campaign.montecarlo import (
         SELECTORS,
         CampaignInterrupted,
         campaign_folder_name,

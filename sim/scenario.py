@@ -211,7 +211,7 @@ class HazardZone(_Spec):
 
 class DemSpec(_Spec):
     """An imported DEM: any raster GDAL reads (GeoTIFF of any compression, PDS3 IMG, PDS4,
-    ISIS2/3 cube, VICAR, ...) or a .npy array (`sim.dem`).
+    ISIS2/3 cube, VICAR, ...) or a .npy array (`sim.world.dem`).
 
     A georeferenced raster needs a projected CRS in metres, north up with square pixels;
     its posting and map coordinates come from its transform, its GDAL scale and offset
@@ -399,9 +399,7 @@ class LanderSpec(_Spec):
     """The vehicle (DESIGN.md section 4a defaults). B: origin at the centre of mass, z_B
     along the main-engine thrust (up when upright)."""
 
-    dry_mass_kg: PosFloat = Field(
-        700.0, title="Dry mass", description="Mass with empty tanks, kg."
-    )
+    dry_mass_kg: PosFloat = Field(700.0, title="Dry mass", description="Mass with empty tanks, kg.")
     propellant_kg: NonNegFloat = Field(
         300.0,
         title="Propellant",
@@ -1100,12 +1098,12 @@ _RENDER_NODE_BYTES = 170.0  # a heightfield node the renderer draws (camera on)
 _PIXEL_BYTES = 190.0  # a pixel of the camera: renderer, depth, labels, HDA working set
 _FRAME_PIXEL_BYTES = 12.0  # a pixel of each imaging-window frame kept for the selector
 _ROCK_BYTES = 100.0  # a rock's truth record (0.02 m rocks: 880000, +130 MB measured)
-_ROCK_NODE_BYTES = 24.0  # a fine node under a rock's disc (stamping, sim.terrain._rock_caps)
+_ROCK_NODE_BYTES = 24.0  # a fine node under a rock's disc (stamping, sim.world.terrain._rock_caps)
 _CRATER_BYTES = 100.0  # a crater's truth record
 
 
 def _side_nodes(extent_m: float, posting_m: float) -> float:
-    """Nodes along one side of `sim.terrain.centred_grid` (a float: it may be huge)."""
+    """Nodes along one side of `sim.world.terrain.centred_grid` (a float: it may be huge)."""
     half = extent_m / (2.0 * posting_m)
     half = max(1.0, float(round(half))) if half < 1e15 else half
     return 2.0 * half + 1.0
@@ -1120,11 +1118,11 @@ def _power(x: float, y: float) -> float:
 def _rock_estimate(t: TerrainSpec, fine_side_m: float) -> tuple[float, float]:
     """Expected rocks (procedural and placed) and fine nodes under their discs.
 
-    The procedural count is the Golombek-Rapp number density (`sim.terrain`'s rock
+    The procedural count is the Golombek-Rapp number density (`sim.world.terrain`'s rock
     table) over the fine area, the zone's abundance over its disc, plus fresh craters'
     ejecta.
     """
-    from sim.terrain import rock_table  # local: sim.terrain imports this module
+    from sim.world.terrain import rock_table  # local: sim.world.terrain imports this module
 
     p = t.fine_posting_m
 
@@ -1578,7 +1576,9 @@ def load_scenario(path: str | Path | None, overrides=(), seed: int | None = None
     if path is not None:
         spec = _resolve_paths(spec, Path(path).parent, sources, file)
     # Lines of the keys whose value is the file's (not an override's).
-    lines = {k: v for k, v in lines.items() if not any(k[: n + 1] in sources for n in range(len(k)))}
+    lines = {
+        k: v for k, v in lines.items() if not any(k[: n + 1] in sources for n in range(len(k)))
+    }
     check_files(spec, file, lines)
     return spec
 
@@ -1610,7 +1610,7 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
     """Pre-flight checks of a resolved spec, before any work starts or anything is written.
 
     The work it asks for fits the budgets (`check_budgets`), and the files it names exist
-    and are what they claim to be: the DEM (``sim.dem.check_dem``) and, for the network
+    and are what they claim to be: the DEM (``sim.world.dem.check_dem``) and, for the network
     detector, the ONNX model with its metadata (``hda.network.check_model``; null = the
     shipped model).
 
@@ -1634,7 +1634,7 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
             raise InputError(file, "hda.model_path", str(e), line) from None
     if spec.terrain.source != "dem" or spec.terrain.dem is None:
         return
-    from sim.dem import check_dem  # local: only DEM scenarios need it
+    from sim.world.dem import check_dem  # local: only DEM scenarios need it
 
     key = ("terrain", "dem", "path")
     try:

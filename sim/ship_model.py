@@ -228,9 +228,7 @@ def write_quality_floors(model: Path, dest: Path, threads: int = 1, log=print) -
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The options of `lander ship-model`."""
     ap.add_argument("--run", default=None, help="`lander train --card` folder (required)")
-    ap.add_argument(
-        "--data", default=None, help="dataset with val and test splits (required)"
-    )
+    ap.add_argument("--data", default=None, help="dataset with val and test splits (required)")
     ap.add_argument(
         "--floors-only",
         action="store_true",

@@ -58,8 +58,9 @@ class Browser:
             {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False},
         )
 
-    def screenshot(self, url: str, out_png: Path, settle_s: float = 2.0, until=None,
-                   timeout_s: float = 90.0) -> np.ndarray:
+    def screenshot(
+        self, url: str, out_png: Path, settle_s: float = 2.0, until=None, timeout_s: float = 90.0
+    ) -> np.ndarray:
         """Load ``url``, wait (``until(rgb) -> bool`` on screenshots, or ``settle_s``), save.
 
         Returns the screenshot as an RGB uint8 array.

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.runner import WALL_CLOCK_KEYS, run_cli, run_one
+from sim.harness.runner import WALL_CLOCK_KEYS, run_cli, run_one
 from sim.scenario import load_scenario
 
 SMALL_CAMERA = ["camera.width_px=320", "camera.height_px=240"]

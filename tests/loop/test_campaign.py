@@ -5,8 +5,8 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
+from sim.campaign.montecarlo import comparable_record, load_campaign
 from sim.cli import main
-from sim.montecarlo import comparable_record, load_campaign
 
 LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
 

@@ -16,7 +16,7 @@ from rasterio.transform import from_origin
 
 from sim.cli import main
 from sim.scenario import load_scenario
-from sim.terrain import build_terrain
+from sim.world.terrain import build_terrain
 
 LUNAR_EQC = "+proj=eqc +R=1737400 +units=m +no_defs"
 FOOTPRINT_R_M = 2.6  # the judge's lander footprint radius (leg radius + two pad radii)

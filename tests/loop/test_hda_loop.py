@@ -5,9 +5,9 @@ import pytest
 
 from hda.config import HdaConfig
 from hda.pipeline import HdaPipeline
-from sim.recording import HDA_DETECTIONS, HDA_MASK, check_recording, read_entities
+from sim.harness.recording import HDA_DETECTIONS, HDA_MASK, check_recording, read_entities
+from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
-from sim.window import render_imaging_window
 from tests.loop.conftest import fly
 
 

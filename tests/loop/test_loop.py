@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from sim import runner
 from sim.cli import main
-from sim.recording import check_recording, pinhole_resolution
+from sim.harness import runner
+from sim.harness.recording import check_recording, pinhole_resolution
 from tests.loop.conftest import SMALL_CAMERA, fly, strip_wall_clock
 
 

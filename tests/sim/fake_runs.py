@@ -1,7 +1,7 @@
-"""Fake run functions for campaign tests (same signature as `sim.runner.run_one`).
+"""Fake run functions for campaign tests (same signature as `sim.harness.runner.run_one`).
 
 They return a deterministic summary computed from the (dispersed) spec and the run's
-seeds, with a DESIGN.md section 6 shape, and, like `sim.runner.run_one`, write a (tiny,
+seeds, with a DESIGN.md section 6 shape, and, like `sim.harness.runner.run_one`, write a (tiny,
 fake) ``run.rrd`` into ``out_dir`` when given one, so campaign code can be tested
 without the closed loop. Imported by worker processes as ``fake_runs:<name>``, so this folder must be
 on ``sys.path`` (pytest puts it there; spawned workers inherit the parent's path).
@@ -136,7 +136,7 @@ def environment_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=No
     """`fast_run`, its summary also telling what the run saw: thread settings, port 8787."""
     import cv2
 
-    from sim.executors import THREAD_ENV, _openblas_threads
+    from sim.campaign.executors import THREAD_ENV, _openblas_threads
 
     summary = fast_run(spec, run_index, out_dir, terrain_seed)
     summary["environment"] = {

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from hda import labels as L
-from sim.build import build
-from sim.camera import Camera
-from sim.labels import TruthLabeller
-from sim.physics import Physics
+from sim.world.build import build
+from sim.world.camera import Camera
+from sim.world.labels import TruthLabeller
+from sim.world.physics import Physics
 from tests.sim.conftest import small_spec
 
 # A world that the default camera sees: nominal geometry, sparse hazards, 1024 x 768.

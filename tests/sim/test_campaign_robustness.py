@@ -23,10 +23,8 @@ import fake_runs
 import pytest
 
 from sim import mc_cli
-from sim.cli import main
-from sim.errors import InputError
-from sim.executors import usable_cpus
-from sim.montecarlo import (
+from sim.campaign.executors import usable_cpus
+from sim.campaign.montecarlo import (
     DEFAULT_RUN_FN,
     MAX_RUNS,
     campaign_folder_name,
@@ -35,6 +33,8 @@ from sim.montecarlo import (
     record_problem,
     run_campaign,
 )
+from sim.cli import main
+from sim.errors import InputError
 from sim.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -134,7 +134,7 @@ def _library_script(
         f"""
         import sys
         sys.path[:0] = [{str(REPO)!r}, {str(HERE)!r}]
-        from sim.montecarlo import run_campaign
+        from sim.campaign.montecarlo import run_campaign
         from sim.scenario import load_scenario
         if __name__ == "__main__":
             spec = load_scenario(None, {OVERRIDES!r})

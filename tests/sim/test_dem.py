@@ -12,9 +12,9 @@ import rasterio
 from rasterio.transform import Affine
 
 from sim.cli import main
-from sim.dem import check_dem, load_dem, load_dem_window, read_dem_header
 from sim.scenario import DemSpec, PlacedRock, TerrainSpec
-from sim.terrain import build_terrain
+from sim.world.dem import check_dem, load_dem, load_dem_window, read_dem_header
+from sim.world.terrain import build_terrain
 
 ROWS, COLS = 240, 300
 LUNAR_EQC = "+proj=eqc +R=1737400 +units=m +no_defs"
@@ -330,7 +330,7 @@ def test_nodata_becomes_the_unknown_mask_on_the_fine_grid(tmp_path):
     assert t.info["dem_unknown_fine_fraction"] == pytest.approx(u.mean())
     assert np.isfinite(t.fine.z_m).all()
     # The judge reads it: a footprint inside the hole is not on known ground.
-    from sim.judge import on_known_ground
+    from sim.harness.judge import on_known_ground
 
     assert not on_known_ground(t, 26.5, 35.5, 3.0) and on_known_ground(t, -10.0, -10.0, 3.0)
     # Procedural terrain has no unknown cells.

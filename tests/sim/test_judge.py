@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from sim.judge import Touchdown, judge, on_known_ground
-from sim.terrain import build_terrain
+from sim.harness.judge import Touchdown, judge, on_known_ground
+from sim.world.terrain import build_terrain
 from tests.sim.conftest import small_spec
 
 

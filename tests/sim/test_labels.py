@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from hda import labels as L
-from sim.labels import TruthLabeller, crater_is_hazard
 from sim.scenario import CraterSpec, PlacedCrater, RockSpec, TerrainSpec
-from sim.terrain import build_terrain
+from sim.world.labels import TruthLabeller, crater_is_hazard
+from sim.world.terrain import build_terrain
 
 SITE_RADIUS_M = 5.0  # the 10 m VFDE
 FLAT = dict(rms_slope_deg=0.0, craters=CraterSpec(density_scale=0.0), rocks=RockSpec(abundance_k=0))
@@ -73,7 +73,7 @@ def test_rule_keeps_every_crater_up_to_the_site_size_with_enough_relief():
 def test_no_frame_of_the_imaging_window_shows_ground_without_truth(scenario, tmp_path, monkeypatch):
     """Every pixel of every imaging-window frame is on the fine terrain (where the truth
     is) or labelled UNKNOWN, checked against the frame's own depth back-projected to W."""
-    from sim import recording, runner
+    from sim.harness import recording, runner
     from sim.scenario import load_scenario
 
     frames = []
@@ -106,8 +106,8 @@ def test_geometric_rock_truth_finds_every_listed_tall_rock(scenario):
     procedural terrain: every rock standing 0.3 m or more is found (measured: 545 of 545
     on nominal, 968 of 969 on hazardous); about half the flagged nodes lie on listed rocks,
     the rest on bumps of the relief and crater rims that stand 0.2 m over 3 m."""
-    from sim.labels import LABEL_MIN_ROCK_HEIGHT_M, protrusion_m
     from sim.scenario import load_scenario
+    from sim.world.labels import LABEL_MIN_ROCK_HEIGHT_M, protrusion_m
 
     spec = load_scenario(f"scenarios/{scenario}.yaml")
     t = build_terrain(spec.terrain, np.random.default_rng(1))

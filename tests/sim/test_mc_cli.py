@@ -6,9 +6,9 @@ import argparse
 
 import pytest
 
+from sim.campaign.montecarlo import run_campaign
 from sim.cli import build_parser, main
 from sim.mc_cli import expand_shorthand
-from sim.montecarlo import run_campaign
 from sim.scenario import load_scenario
 
 BENIGN = "scenarios/benign.yaml"

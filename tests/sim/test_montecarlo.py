@@ -10,8 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sim.atomic import atomic_write_bytes
-from sim.errors import InputError
-from sim.montecarlo import (
+from sim.campaign.montecarlo import (
     Eta,
     bench_mc,
     comparable_record,
@@ -24,8 +23,9 @@ from sim.montecarlo import (
     sample_run,
     truth_of,
 )
+from sim.campaign.stats import wilson_interval
+from sim.errors import InputError
 from sim.scenario import ScenarioSpec, load_scenario
-from sim.stats import wilson_interval
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]

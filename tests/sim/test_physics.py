@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.build import build
-from sim.physics import G0_MPS2, Physics
+from sim.world.build import build
+from sim.world.physics import G0_MPS2, Physics
 from tests.sim.conftest import small_spec
 
 G_MOON = 1.62

@@ -1,4 +1,4 @@
-"""The campaign report (sim/report.py): its links, its figures, and how it looks in Chromium."""
+"""The campaign report (sim/campaign/report.py): its links, its figures, and how it looks in Chromium."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from urllib.parse import unquote, urlparse
 import pytest
 from browser import Browser, require_browser
 
-from sim.montecarlo import run_campaign
-from sim.report import write_report
+from sim.campaign.montecarlo import run_campaign
+from sim.campaign.report import write_report
 from sim.scenario import load_scenario
 
 DISPERSED = [
@@ -44,7 +44,7 @@ def _alts(page: str) -> list[str]:
 
 
 def test_every_failure_mode_lists_its_runs_with_their_records_and_recordings(campaign):
-    from sim.montecarlo import load_campaign
+    from sim.campaign.montecarlo import load_campaign
 
     page = (campaign / "report.html").read_text()
     _, records = load_campaign(campaign)

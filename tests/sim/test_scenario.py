@@ -180,7 +180,7 @@ def _model_types(annotation) -> list[type]:
 
 
 def test_sun_azimuth_is_documented_as_the_code_uses_it():
-    from sim.world import sun_direction_W
+    from sim.world.model import sun_direction_W
 
     desc = json_schema()["$defs"]["LightingSpec"]["properties"]["sun_azimuth_deg"]["description"]
     assert "towards the sun" in desc and "0 along +x" in desc and "90 = sun on the +y side" in desc

@@ -1,8 +1,8 @@
-"""Cast shadows (sim.shadows) against a brute-force ray cast written here.
+"""Cast shadows (sim.world.shadows) against a brute-force ray cast written here.
 
 The reference marches every node's ray towards the sun in steps of posting / 32
 (posting / 128 for the 60 deg sun, whose march is short and shadows small),
-sampling the bilinear surface (the surface sim.shadows defines between nodes), until the
+sampling the bilinear surface (the surface sim.world.shadows defines between nodes), until the
 ray leaves the grid or climbs above the highest node; a node is shadowed when a sample
 rises above its ray by more than the module's tolerance (1 mm). (The reference itself
 steps over a ridge by up to (slope - tan e) x step / 2: at posting / 8 a few mm, and
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from sim import shadows
+from sim.world import shadows
 
 TOL_M = 1e-3
 POSTING_M = 0.25
@@ -145,7 +145,7 @@ def _rock_on_flat_ground(shape, h_m, radius_m, posting_m, reach_m):
     rho = np.hypot(x, y) / radius_m
     if shape == "cone":
         z = h_m * np.clip(1 - rho, 0, None)
-    else:  # a half-ellipsoid cap, as sim.terrain's rocks
+    else:  # a half-ellipsoid cap, as sim.world.terrain's rocks
         z = h_m * np.sqrt(np.clip(1 - rho**2, 0, None))
     return x, y, z
 

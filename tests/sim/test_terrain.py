@@ -8,7 +8,7 @@ import pytest
 from scipy import ndimage
 
 from sim.scenario import CraterSpec, PlacedCrater, PlacedRock, RockSpec, TerrainSpec
-from sim.terrain import (
+from sim.world.terrain import (
     MAX_GEOM_ROCKS,
     RMS_SLOPE_BASELINE_M,
     Grid,

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from sim.build import build
-from sim.camera import Camera
-from sim.physics import Physics
 from sim.scenario import load_scenario
+from sim.world.build import build
+from sim.world.camera import Camera
+from sim.world.physics import Physics
 
 
 def test_world_from_an_imported_dem(tmp_path):

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.scenario import ScenarioSpec
-from sim.terrain import Terrain
+from sim.world.terrain import Terrain
 
 
 @dataclass(frozen=True)

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 
 from hda import labels as L
-from sim.build import build
-from sim.camera import Camera
-from sim.labels import TruthLabeller
-from sim.physics import Physics
 from sim.scenario import ScenarioSpec
+from sim.world.build import build
+from sim.world.camera import Camera
+from sim.world.labels import TruthLabeller
+from sim.world.physics import Physics
 
 # Display colours of the label classes (RGB), shared with the recording.
 LABEL_COLORS = {

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 from guidance.attitude import AttitudeController
 from hda.types import Frame
-from sim.build import Built, build
-from sim.camera import Camera
-from sim.labels import TruthLabeller
-from sim.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
-from sim.navigation import Navigation
-from sim.physics import Physics
-from sim.runner import vehicle_params
+from sim.harness.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
+from sim.harness.navigation import Navigation
+from sim.harness.runner import vehicle_params
 from sim.scenario import ScenarioSpec
+from sim.world.build import Built, build
+from sim.world.camera import Camera
+from sim.world.labels import TruthLabeller
+from sim.world.physics import Physics
 
 
 def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:

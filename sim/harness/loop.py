@@ -24,13 +24,13 @@ from guidance.attitude import AttitudeController, quat_to_matrix
 from guidance.controller import Controller
 from guidance.types import Command, NavState
 from hda.types import Frame
-from sim.camera import Camera, CameraPose
-from sim.judge import Touchdown
-from sim.labels import TruthLabeller
-from sim.navigation import Navigation
-from sim.physics import Physics
+from sim.harness.judge import Touchdown
+from sim.harness.navigation import Navigation
+from sim.harness.selectors import Selection
 from sim.scenario import ScenarioSpec
-from sim.selectors import Selection
+from sim.world.camera import Camera, CameraPose
+from sim.world.labels import TruthLabeller
+from sim.world.physics import Physics
 
 _UP = np.array([0.0, 0.0, 1.0])
 # Above this height over the ground nothing can touch it within one control step, so
@@ -245,7 +245,7 @@ def _touching(physics: Physics) -> bool:
 
 def camera_mount(physics: Physics, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """The camera's rotation and position in B, from the model's true poses."""
-    from sim.camera import camera_pose
+    from sim.world.camera import camera_pose
 
     pose = camera_pose(camera.world, physics.data)
     R_WB = physics.R_WB

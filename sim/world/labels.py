@@ -25,8 +25,8 @@ import numpy as np
 
 from hda import labels as L
 from hda.config import HdaConfig
-from sim.camera import RenderedFrame
-from sim.terrain import Terrain
+from sim.world.camera import RenderedFrame
+from sim.world.terrain import Terrain
 
 # A rock counts as a hazard label from two thirds of the 0.3 m tolerance (a 0.25 m rock on
 # a gentle swell already breaks it); smaller ones are everywhere and harmless.

@@ -21,7 +21,7 @@ from hda.pipeline import HdaPipeline
 from hda.types import Frame, HdaResult
 from sim.errors import InputError
 from sim.scenario import ScenarioSpec
-from sim.terrain import Terrain
+from sim.world.terrain import Terrain
 
 Reachable = Callable[[np.ndarray], tuple[bool, float]]
 

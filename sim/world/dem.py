@@ -22,7 +22,7 @@ where it is the band's nodata value (or masked by GDAL), NaN, infinite, or beyon
 ``1e30`` in magnitude (the ISIS/PDS float32 special values near -3.4e38).
 
 Arrays come out in image order: row 0 is the north (top) edge, column 0 the west edge,
-and pixel (r, c) holds the height at its centre; `sim.terrain` flips rows to put row 0
+and pixel (r, c) holds the height at its centre; `sim.world.terrain` flips rows to put row 0
 at the -y edge of W. Fractional pixel coordinates (``ils_rc``) count pixel centres from
 0, so the pixel's area spans ``r - 0.5 .. r + 0.5``.
 
@@ -35,7 +35,7 @@ how much of the coarse grid it is.
 
 No data (`DemRaster.unknown`): the heights of no-data cells are filled from the nearest
 valid cell, so that rendering and physics have a surface, and the cells are returned as
-a mask; `sim.terrain` carries it onto the fine grid as ``Terrain.unknown_fine``.
+a mask; `sim.world.terrain` carries it onto the fine grid as ``Terrain.unknown_fine``.
 
 Every problem with a file (missing, not a raster, corrupt where it is read, wrong shape,
 bands or dtype, no usable georeference or posting, ILS outside, too small, no valid
@@ -499,9 +499,11 @@ def load_dem_window(
 
 
 def terrain_dem_window(terrain: TerrainSpec) -> tuple[float, float]:
-    """(half_size_m, need_half_m) that `sim.terrain` reads a scenario's DEM with: the
+    """(half_size_m, need_half_m) that `sim.world.terrain` reads a scenario's DEM with: the
     coarse grid's half-side (1 % more) and the fine grid's half-side."""
-    from sim.terrain import centred_grid  # local: sim.terrain imports this module lazily
+    from sim.world.terrain import (
+        centred_grid,  # local: sim.world.terrain imports this module lazily
+    )
 
     fine = centred_grid(terrain.fine_extent_m, terrain.fine_posting_m)
     coarse = centred_grid(terrain.extent_m, terrain.coarse_posting_m)

@@ -7,10 +7,10 @@ lander: a free body with explicit mass and inertia, four legs with footpads, a m
 engine pushing along +z_B, three body-axis torque actuators and the canted camera.
 
 A second, tiny model holds the lander alone (`World.flight_model`): with no ground geoms
-to place every step it is several times cheaper, and `sim.physics` flies it wherever
+to place every step it is several times cheaper, and `sim.world.physics` flies it wherever
 nothing can touch the ground (the lander's dynamics are the same, bit for bit).
 
-Only `sim.physics` steps the models; this module builds them and names their parts.
+Only `sim.world.physics` steps the models; this module builds them and names their parts.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from sim.scenario import ScenarioSpec
-from sim.terrain import Grid, Terrain
+from sim.world.terrain import Grid, Terrain
 
 CAMERA_NAME = "navcam"
 _LEG_ANGLES_DEG = (45.0, 135.0, 225.0, 315.0)  # legs between the axes: the camera sees past them
@@ -185,7 +185,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
 
     Args:
         spec: the scenario.
-        terrain: the terrain (see `sim.terrain.build_terrain`).
+        terrain: the terrain (see `sim.world.terrain.build_terrain`).
         texture_rng: generator for the regolith albedo texture (a terrain-derived stream).
     """
     t0 = time.perf_counter()

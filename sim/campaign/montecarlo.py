@@ -25,7 +25,7 @@ comparing selectors) and keeps everything in one folder ``DIR``:
   process makes ``DIR/runs/<name>/`` when kept and removes otherwise.
 - ``DIR/results.parquet``: one flat row per record, rebuilt from the run files; its
   schema metadata holds the scenario sha256, the package version and each column's unit.
-- ``DIR/report.html``: the self-contained report (`sim.report.write_report`).
+- ``DIR/report.html``: the self-contained report (`sim.campaign.report.write_report`).
 
 Resuming. Every record found is checked (`record_problem`): its shape (keys and types)
 and that it belongs to this campaign (scenario sha256, seed, index, selector, run seeds
@@ -49,12 +49,12 @@ the same input error stops with that error (exit 2).
 Stopping. SIGINT and SIGTERM stop a campaign cleanly: queued runs are cancelled, the
 worker processes killed, attempt folders removed, and `CampaignInterrupted` raised
 (``lander mc`` prints how to resume and exits 130 or 143). Worker processes also die
-with the campaign process when it is killed (`sim.executors.die_with_parent`).
+with the campaign process when it is killed (`sim.campaign.executors.die_with_parent`).
 
 Budgets. ``n_runs`` is at most `MAX_RUNS` per selector; dispersions are drawn run by
 run as runs are queued (never all at once), and at most two runs per worker wait in
 the queue. Local workers (``workers``, ``dask_local``) are capped at the CPU count
-(`sim.executors.usable_cpus`; said on stderr). Reading a campaign (`load_campaign`, the report) costs memory for the
+(`sim.campaign.executors.usable_cpus`; said on stderr). Reading a campaign (`load_campaign`, the report) costs memory for the
 records present only, whatever ``n_runs`` says.
 
 Pre-flight (`preflight`): before anything is written, the dispersions (every uniform
@@ -95,19 +95,21 @@ from typing import Any
 from pydantic import ValidationError
 
 from sim.atomic import TMP_SUFFIX, atomic_write_bytes, atomic_write_json, temp_name
-from sim.errors import InputError
-from sim.executors import (
+from sim.campaign.executors import (
     InProcessExecutor,
     make_executor,
     one_thread_per_library,
     usable_cpus,
     worker_slots,
 )
+from sim.campaign.stats import success_table
+from sim.errors import InputError
 from sim.scenario import ScenarioSpec, check_files, updated
 from sim.seeding import run_streams
-from sim.stats import success_table
 
-DEFAULT_RUN_FN = "sim.runner:run_one"
+DEFAULT_RUN_FN = "sim.harness.runner:run_one"
+# Run functions by their names before `sim` was split into packages (2026-12).
+LEGACY_RUN_FNS = {"sim.runner:run_one": DEFAULT_RUN_FN}
 RECORD_SCHEMA_VERSION = 1
 SELECTORS = ("ils", "oracle", "hda")
 # Which runs keep their recording (``run_campaign(record=...)``, ``lander mc --record``).
@@ -173,7 +175,7 @@ _UNIFORM = (
 )
 
 
-# Wall-clock fields of a record and of `sim.runner` summaries (latency_s is handled
+# Wall-clock fields of a record and of `sim.harness.runner` summaries (latency_s is handled
 # apart: it is wall-clock only when measured).
 _WALL_KEYS = frozenset({"wall_s", "wall_timings_s", "compute_s", "max_solve_s"})
 
@@ -389,7 +391,7 @@ def sample_run(
 
 # --------------------------------------------------------------------------- one run
 def truth_of(spec: ScenarioSpec, values: dict) -> dict:
-    """The run's truth/belief differences (``sim.runner.run_one``'s ``truth``)."""
+    """The run's truth/belief differences (``sim.harness.runner.run_one``'s ``truth``)."""
     truth = {}
     if "thrust_error" in values:
         truth["thrust_scale"] = 1.0 + values["thrust_error"]
@@ -407,7 +409,7 @@ def resolve_run_fn(run_fn: str) -> Callable[..., dict]:
     Raises:
         InputError: when it cannot be imported.
     """
-    module_name, sep, attr = run_fn.partition(":")
+    module_name, sep, attr = LEGACY_RUN_FNS.get(run_fn, run_fn).partition(":")
     if not sep or not module_name or not attr:
         raise InputError("run_fn", run_fn, "expected 'module:function'")
     try:
@@ -859,6 +861,8 @@ def _check_meta(out_dir: Path, meta: dict) -> bool:
             f"({str(old.get('scenario_sha256'))[:12]}, not {meta['scenario_sha256'][:12]}); "
             "use another output folder",
         )
+    if old.get("run_fn") in LEGACY_RUN_FNS:  # a campaign started before `sim` had packages
+        old = {**old, "run_fn": LEGACY_RUN_FNS[old["run_fn"]]}
     for key in ("seed", "selectors", "run_fn"):
         if old.get(key) != meta[key]:
             raise InputError(
@@ -1449,7 +1453,9 @@ def preflight(
     check_files(spec, scenario_file or spec.name)
     resolve_run_fn(run_fn)
     if "hda" in (tuple(selectors) if selectors is not None else (spec.hda.selector,)):
-        from sim.selectors import HdaSelector  # local: the flight software, only when it flies
+        from sim.harness.selectors import (
+            HdaSelector,  # local: the flight software, only when it flies
+        )
 
         hda_spec = spec
         if spec.hda.selector != "hda":
@@ -1600,7 +1606,7 @@ def run_campaign(
                 table=success_table(records, table_selectors),
             )
             if report:
-                from sim.report import write_report
+                from sim.campaign.report import write_report
 
                 result.report_path = write_report(out_dir)
         except BaseException as e:

@@ -19,18 +19,18 @@ from guidance.controller import Controller
 from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.vehicle import VehicleParams
 from sim.atomic import atomic_write_json
-from sim.build import build
-from sim.camera import Camera
 from sim.errors import InputError
-from sim.judge import judge
-from sim.labels import TruthLabeller
-from sim.loop import FlightResult, camera_mount, fly
-from sim.navigation import Navigation
-from sim.physics import Physics
-from sim.recording import NullRecorder, Recorder
+from sim.harness.judge import judge
+from sim.harness.loop import FlightResult, camera_mount, fly
+from sim.harness.navigation import Navigation
+from sim.harness.recording import NullRecorder, Recorder
+from sim.harness.selectors import make_selector
 from sim.scenario import ScenarioSpec
-from sim.selectors import make_selector
-from sim.world import lander_inertia_kgm2
+from sim.world.build import build
+from sim.world.camera import Camera
+from sim.world.labels import TruthLabeller
+from sim.world.model import lander_inertia_kgm2
+from sim.world.physics import Physics
 
 SCHEMA_VERSION = 1
 # Keys whose values come from the wall clock (excluded from determinism comparisons);

@@ -22,7 +22,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from hda import labels as L
-from sim.render import LABEL_COLORS
+from sim.harness.render import LABEL_COLORS
 
 APP_ID = "lander"
 # Entity paths: a contract with viewers and tests (DESIGN.md section 6).

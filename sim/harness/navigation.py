@@ -11,8 +11,8 @@ import math
 import numpy as np
 
 from guidance.types import NavState
-from sim.physics import Physics
 from sim.scenario import FaultSpec, NavigationSpec
+from sim.world.physics import Physics
 
 
 def _small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:

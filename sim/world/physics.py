@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sim.world import World
+from sim.world.model import World
 
 G0_MPS2 = 9.80665
 # The dynamics' mass is refreshed when it is this far from the burn's (0.005 % of the lander).

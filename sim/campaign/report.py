@@ -1,7 +1,7 @@
 """The campaign report: one HTML file with its plots embedded.
 
 `write_report` reads a campaign folder (``campaign.json`` and ``runs/*.json``, see
-`sim.montecarlo`) and writes ``report.html``: success rate with its 95 % Wilson interval
+`sim.campaign.montecarlo`) and writes ``report.html``: success rate with its 95 % Wilson interval
 per selector, failure-mode counts and, for each failure mode, its runs (links to
 ``runs/<name>.json`` and to the run's recording where one was kept), touchdown points,
 miss-distance and propellant histograms, success against sun elevation and rock
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.stats import success_table, wilson_interval
+from sim.campaign.stats import success_table, wilson_interval
 
 _COLOURS = {"ils": "tab:blue", "oracle": "tab:green", "hda": "tab:orange"}
 _MARKERS = {"ils": "o", "oracle": "s", "hda": "^"}
@@ -505,7 +505,7 @@ def write_report(out_dir: str | Path) -> Path:
     from matplotlib import rc_context
 
     from sim.atomic import atomic_write_bytes
-    from sim.montecarlo import load_campaign, run_name  # local: avoids an import cycle
+    from sim.campaign.montecarlo import load_campaign, run_name  # local: avoids an import cycle
 
     out_dir = Path(out_dir)
     meta, records = load_campaign(out_dir)

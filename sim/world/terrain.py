@@ -49,8 +49,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from sim import shadows
 from sim.scenario import TerrainSpec
+from sim.world import shadows
 
 MAX_GEOM_ROCKS = 3000
 RMS_SLOPE_BASELINE_M = 1.0
@@ -320,7 +320,7 @@ class Terrain:
         unknown_fine: bool, the fine grid's shape and orientation (like ``fine.z_m``:
             row i at y = fine.y0_m + i * posting, column j at x = fine.x0_m + j * posting):
             True where an imported DEM had no data (its height there is a nearest-valid
-            fill, not a measurement; `sim.dem`); all False for procedural terrain and
+            fill, not a measurement; `sim.world.dem`); all False for procedural terrain and
             when not given.
     """
 
@@ -968,10 +968,10 @@ def _dem_surfaces(
     A fine node is unknown where no-data pixels carry at least `_UNKNOWN_MIN_WEIGHT` of
     its value: the DEM's no-data mask resampled bilinearly (after the same anti-alias
     filter as the heights), so a node is unknown when any of the (up to) 4 DEM pixels
-    around it is a hole. The DEM must cover the fine grid (`sim.dem.load_dem_window`);
+    around it is a hole. The DEM must cover the fine grid (`sim.world.dem.load_dem_window`);
     coarse nodes beyond the DEM take its edge heights.
     """
-    from sim.dem import load_dem_window, terrain_dem_window  # local: DEM scenarios only
+    from sim.world.dem import load_dem_window, terrain_dem_window  # local: DEM scenarios only
 
     half_m, need_half_m = terrain_dem_window(spec)
     dem = load_dem_window(spec.dem, half_m, need_half_m)

@@ -1,7 +1,7 @@
 """Cast shadows on a heightfield from a distant sun, by a horizon march along exact sun lines.
 
 The surface between the grid nodes is the bilinear interpolation of the nodes (the
-surface `sim.terrain.Grid.sample` gives). A node p is in shadow when the ray from p
+surface `sim.world.terrain.Grid.sample` gives). A node p is in shadow when the ray from p
 towards the sun passes below that surface somewhere ahead: some point q = p + t u
 (t > 0, u the sun's horizontal direction) has z(q) > z(p) + t tan(e) by more than
 `_SHADOW_TOL_M` (1 mm). Points beyond the grid's edge are not surface: they cast no
@@ -26,7 +26,7 @@ quadrant ahead of it (rows and columns onwards, in the canonical frame), or leav
 grid; each step touches only the bounding box of the nodes still marching. Its length,
 and the cost, grow as relief / tan(e): on the scenarios' 961 x 961 fine grid (about 9 m
 of relief) 0.5 s at 5 deg elevation for an oblique sun, 0.3 s at 8 deg, 0.1 s at 30 deg,
-and less for a sun along the grid's axes (m = 0: no curvature). `python -m sim.shadows
+and less for a sun along the grid's axes (m = 0: no curvature). `python -m sim.world.shadows
 --validate` prints the cost and the agreement with a brute-force ray cast, beside the
 rotate-sweep-rotate method this replaces (two bilinear warps that flattened features
 a cell or two wide, worst on odd-sized grids).
@@ -103,7 +103,7 @@ def shadow_depth(
     """How far below the sun's grazing ray each cell lies (m); positive means shadowed.
 
     Args:
-        z_m: (ny, nx) heights; row i is y, column j is x, as in `sim.terrain.Grid`.
+        z_m: (ny, nx) heights; row i is y, column j is x, as in `sim.world.terrain.Grid`.
         posting_m: grid spacing.
         sun_elevation_deg: sun elevation above the horizon (> 0).
         sun_azimuth_deg: sun azimuth in the grid's frame, from +x towards +y (direction
@@ -301,7 +301,7 @@ def rock_shadow_length(
     Measured: the farthest shadowed node along the anti-sun direction, from the rock's
     centre (a node), on a grid of posting min(R / 10, expected / 60). Expected: h / tan(e)
     for a cone (its apex casts the tip); sqrt(R^2 + (h / tan e)^2) for a half-ellipsoid
-    cap like `sim.terrain`'s rocks (where the grazing ray tangent to it lands). A cone's
+    cap like `sim.world.terrain`'s rocks (where the grazing ray tangent to it lands). A cone's
     shadow ends in a sharp wedge that nodes off its axis miss: measure it along grid
     lines or diagonals.
     """
@@ -354,7 +354,7 @@ def validate(
     tables; returns the rows of the first."""
     from sim.scenario import load_scenario
     from sim.seeding import terrain_generator
-    from sim.terrain import build_terrain
+    from sim.world.terrain import build_terrain
 
     spec = load_scenario(scenario, [])
     terrain = build_terrain(spec.terrain, terrain_generator(spec.seed))

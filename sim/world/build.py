@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 from sim.scenario import ScenarioSpec
 from sim.seeding import Streams, run_streams
-from sim.terrain import Terrain, build_terrain
-from sim.world import World, build_world
+from sim.world.model import World, build_world
+from sim.world.terrain import Terrain, build_terrain
 
 
 @dataclass

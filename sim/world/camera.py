@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import mujoco  # MUJOCO_GL is set before this, by importing the `sim` package
 import numpy as np
 
-from sim.world import World
+from sim.world.model import World
 
 # MuJoCo camera axes -> OpenCV camera axes: x stays, y and z flip.
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
