@@ -104,6 +104,7 @@ from sim.campaign.executors import (
 )
 from sim.campaign.stats import success_table
 from sim.errors import InputError
+from sim.harness.judge import FailureMode
 from sim.scenario import ScenarioSpec, check_files, updated
 from sim.seeding import run_streams
 
@@ -132,20 +133,7 @@ _SLUG_MAX_CHARS = 64
 # The signals that stop a campaign cleanly, and the exit status each gives.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # DESIGN.md section 5, in its order; parquet gets one bool column per mode.
-FAILURE_MODES = (
-    "tipped_over",
-    "hard_landing",
-    "lateral_speed",
-    "hazard_under_footprint",
-    "slope_exceeded",
-    "missed_site",
-    "fuel_exhausted",
-    "guidance_failed",
-    "no_safe_site",
-    "timeout",
-    "unknown_terrain",
-    "sim_error",
-)
+FAILURE_MODES = tuple(FailureMode)  # the order of the report's columns
 # Seeds drawn for per-run terrains stay below 2**32 so they read well in tables.
 _TERRAIN_SEED_LIMIT = 2**32
 

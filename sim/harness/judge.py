@@ -11,11 +11,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from sim.scenario import ScenarioSpec
 from sim.world.terrain import Terrain
+
+
+class FailureMode(StrEnum):
+    """Why a run failed (DESIGN.md section 5); a str, so it is written as its name."""
+
+    TIPPED_OVER = "tipped_over"
+    HARD_LANDING = "hard_landing"
+    LATERAL_SPEED = "lateral_speed"
+    HAZARD_UNDER_FOOTPRINT = "hazard_under_footprint"
+    SLOPE_EXCEEDED = "slope_exceeded"
+    MISSED_SITE = "missed_site"
+    FUEL_EXHAUSTED = "fuel_exhausted"
+    GUIDANCE_FAILED = "guidance_failed"
+    NO_SAFE_SITE = "no_safe_site"
+    TIMEOUT = "timeout"
+    UNKNOWN_TERRAIN = "unknown_terrain"
+    SIM_ERROR = "sim_error"
 
 
 @dataclass(frozen=True)
@@ -38,7 +56,7 @@ class Verdict:
     """Success and the named failures, with the truth numbers behind them."""
 
     success: bool
-    failure_modes: tuple[str, ...]
+    failure_modes: tuple[FailureMode, ...]
     terrain_slope_deg: float | None
     max_hazard_height_m: float | None
     miss_distance_m: float | None
@@ -107,29 +125,29 @@ def judge(
         if rock_h:  # a rock the lander actually hit counts whatever the raster says
             hazard = max(hazard, max(rock_h))
         if touchdown.final_tilt_deg > s.max_tilt_deg:
-            modes.append("tipped_over")
+            modes.append(FailureMode.TIPPED_OVER)
         if touchdown.vertical_speed_mps > s.max_vertical_speed_mps:
-            modes.append("hard_landing")
+            modes.append(FailureMode.HARD_LANDING)
         if touchdown.horizontal_speed_mps > s.max_horizontal_speed_mps:
-            modes.append("lateral_speed")
+            modes.append(FailureMode.LATERAL_SPEED)
         if hazard > s.max_hazard_height_m or touchdown.other_parts_touched:
-            modes.append("hazard_under_footprint")
+            modes.append(FailureMode.HAZARD_UNDER_FOOTPRINT)
         if slope > s.max_slope_deg:
-            modes.append("slope_exceeded")
+            modes.append(FailureMode.SLOPE_EXCEEDED)
         if not on_known_ground(terrain, x, y, footprint_radius_m(spec)):
-            modes.append("unknown_terrain")
+            modes.append(FailureMode.UNKNOWN_TERRAIN)
         target = site_W if site_W is not None else np.zeros(3)
         miss = math.hypot(
             float(touchdown.position_m[0] - target[0]), float(touchdown.position_m[1] - target[1])
         )
         if miss > s.max_miss_m:
-            modes.append("missed_site")
+            modes.append(FailureMode.MISSED_SITE)
     if fuel_exhausted:
-        modes.append("fuel_exhausted")
+        modes.append(FailureMode.FUEL_EXHAUSTED)
     if guidance_failed:
-        modes.append("guidance_failed")
+        modes.append(FailureMode.GUIDANCE_FAILED)
     if no_safe_site:
-        modes.append("no_safe_site")
+        modes.append(FailureMode.NO_SAFE_SITE)
     if timed_out or touchdown is None:
-        modes.append("timeout")
+        modes.append(FailureMode.TIMEOUT)
     return Verdict(not modes, tuple(dict.fromkeys(modes)), slope, hazard, miss, truly_safe)

@@ -20,7 +20,7 @@ from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.vehicle import VehicleParams
 from sim.atomic import atomic_write_json
 from sim.errors import InputError
-from sim.harness.judge import judge
+from sim.harness.judge import FailureMode, judge
 from sim.harness.loop import FlightResult, camera_mount, fly
 from sim.harness.navigation import Navigation
 from sim.harness.recording import NullRecorder, Recorder
@@ -284,7 +284,7 @@ def error_summary(spec: ScenarioSpec, run_index: int, exc: BaseException) -> dic
         "seed": spec.seed,
         "run_index": run_index,
         "success": False,
-        "failure_modes": ["sim_error"],
+        "failure_modes": [FailureMode.SIM_ERROR],
         "error": f"{type(exc).__name__}: {exc}",
         "traceback": "".join(traceback.format_exception(exc)),
     }
