@@ -33,12 +33,21 @@ import math
 
 import numpy as np
 
-from guidance.attitude import AttitudeController, thrust_axis_W
+from guidance.attitude import AttitudeController, quat_to_matrix, thrust_axis_W
 from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.types import Command, NavState, Plan
 from guidance.vehicle import VehicleParams
 
 _E_Z = np.array([0.0, 0.0, 1.0])
+
+
+def approach_hold(nav: NavState, attitude: AttitudeController, gravity_mps2: float) -> Command:
+    """Upright, thrust balancing the weight: the lander glides along its line of sight
+    (the imaging window, while the camera looks at the ILS)."""
+    R_WB = quat_to_matrix(nav.q_WB)
+    cos_tilt = max(R_WB[2, 2], 0.5)
+    thrust_N = nav.mass_kg * gravity_mps2 / cos_tilt
+    return Command(thrust_N, _E_Z.copy(), attitude.torque_B(nav.q_WB, nav.omega_B, _E_Z), "imaging")
 
 
 class Controller:
@@ -114,6 +123,15 @@ class Controller:
         self._infeasible_in_a_row = 0
         if self.mode == "terminal":
             self.mode = "powered_descent"
+
+    def reachability(self, nav: NavState):
+        """A callable site_W -> (feasible, propellant_kg) from this state: what the HDA
+        ranks its sites with."""
+        return self.planner.reachability_fn(nav)
+
+    def hold(self, nav: NavState) -> Command:
+        """The approach hold (`approach_hold`) with this controller's attitude loop."""
+        return approach_hold(nav, self.attitude, self.vehicle.gravity_mps2)
 
     def summary(self) -> dict:
         """Counters for the run summary (replans, max_solve_s, fallbacks)."""

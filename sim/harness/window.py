@@ -7,10 +7,11 @@ not the rest of the flight (`lander bench hda`, the SfM-against-truth tests).
 from __future__ import annotations
 
 from guidance.attitude import AttitudeController
+from guidance.controller import approach_hold
 from hda.types import Frame
-from sim.harness.loop import camera_mount, frame_times_s, imaging_hold, nav_camera_pose
 from sim.harness.navigation import Navigation
 from sim.harness.runner import vehicle_params
+from sim.harness.sensors import camera_mount, frame_times_s, nav_camera_pose
 from sim.scenario import ScenarioSpec
 from sim.world.build import Built, build
 from sim.world.camera import Camera
@@ -51,7 +52,7 @@ def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:
                 )
             )
             continue
-        cmd = imaging_hold(n, att, att.vehicle.gravity_mps2)
+        cmd = approach_hold(n, att, att.vehicle.gravity_mps2)
         for _ in range(substeps):
             physics.step(cmd.thrust_N, cmd.torque_B_Nm)
     cam.close()

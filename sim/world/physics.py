@@ -1,5 +1,9 @@
 """The lander's physics: the only place that steps MuJoCo.
 
+`Physics.advance(command, dt_s)` is what the closed loop calls: one control period with
+the command held, collision detection only where something could touch the ground
+(`GroundClearance`), stopping at the first contact while it watches for touchdown.
+
 `Physics.step(thrust_N, torque_B_Nm)` applies the engine (along +z_B, within its
 throttle range) and the attitude torques, advances one timestep, and burns propellant
 (mdot = -T / (Isp g0)), updating the body's mass and inertia. Named accessors give the
@@ -28,6 +32,11 @@ _MASS_UPDATE_KG = 0.05
 # The integration state (time, qpos, qvel, act, warm start, controls, applied forces): the
 # same size in the full world and the flight model (same body, joint and actuators).
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+# Above this height over the ground nothing can touch it within one control step, so
+# `advance` steps a whole control period in one call, without collision detection.
+_BLOCK_STEP_HEIGHT_M = 3.0
+# Legs reach below the COM by com_height; tilted, a little more: a metre spare.
+_CLEARANCE_SPARE_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,7 @@ class Physics:
         d.qvel[3:6] = ap.angular_velocity_radps
         self._set_mass(self.dry_mass_kg + self.propellant_kg)
         mujoco.mj_forward(self.model, d)
+        self._ground: GroundClearance | None = None
 
     @property
     def data(self) -> mujoco.MjData:
@@ -116,6 +126,43 @@ class Physics:
         self._full_stale = False
 
     # ---------------------------------------------------------------- stepping
+    def advance(self, command, dt_s: float, watch_touchdown: bool = True) -> bool:
+        """Fly one control period of dt_s (whole timesteps) holding ``command`` (anything
+        with ``thrust_N`` and ``torque_B_Nm``); returns whether the lander first touched
+        the ground in it.
+
+        watch_touchdown: high up (`GroundClearance` says over 3 m), the period runs in one
+        call without collision detection; near the ground it runs step by step and stops
+        right after the step of first contact. False (landed): contacts on, one call.
+        """
+        n_steps = max(1, round(dt_s / self.model.opt.timestep))
+        thrust_N, torque_B_Nm = command.thrust_N, command.torque_B_Nm
+        if not watch_touchdown:
+            self.enable_contacts(True)
+            self.step(thrust_N, torque_B_Nm, n_steps)
+            return False
+        if self._clearance().height_m(self.r_W) > _BLOCK_STEP_HEIGHT_M:
+            self.enable_contacts(False)  # nothing can touch: skip most of a step's work
+            self.step(thrust_N, torque_B_Nm, n_steps)
+            return False
+        self.enable_contacts(True)
+        for _ in range(n_steps):
+            self.step(thrust_N, torque_B_Nm)
+            if self.data.ncon and self.touching():
+                return True
+        return False
+
+    def touching(self) -> bool:
+        """Whether any lander part touches the ground now."""
+        c = self.contacts()
+        return bool(c.pads_touching or c.other_parts)
+
+    def _clearance(self) -> GroundClearance:
+        if self._ground is None:  # built on first use: `step` alone does not need it
+            com_m = self.world.spec.lander.com_height_m
+            self._ground = GroundClearance(self.world.terrain, com_m + _CLEARANCE_SPARE_M)
+        return self._ground
+
     def step(self, thrust_N: float, torque_B_Nm: np.ndarray, n_steps: int = 1) -> None:
         """Advance ``n_steps`` timesteps with a thrust command [N] and body torques [N m].
 
@@ -268,3 +315,39 @@ class Physics:
             if ground in w.rock_geom_to_rock:
                 rocks.add(w.rock_geom_to_rock[ground])
         return ContactSummary(tuple(sorted(touching)), tuple(sorted(others)), tuple(sorted(rocks)))
+
+
+class GroundClearance:
+    """Cheap lower bound of the lander's height over the ground (truth, for stepping).
+
+    The top surface's maximum over 10 m blocks (dilated by one block) bounds the ground
+    under anything within a block of the lander; outside the fine grid, the whole
+    terrain's maximum does.
+    """
+
+    _BLOCK_M = 10.0
+
+    def __init__(self, terrain, com_height_m: float):
+        g = terrain.fine
+        n = max(1, round(self._BLOCK_M / g.posting_m))
+        z = np.asarray(terrain.surface_m)
+        ny, nx = (z.shape[0] + n - 1) // n, (z.shape[1] + n - 1) // n
+        pad = np.full((ny * n, nx * n), -np.inf)
+        pad[: z.shape[0], : z.shape[1]] = z
+        block = pad.reshape(ny, n, nx, n).max(axis=(1, 3))
+        grown = np.pad(block, 1, mode="edge")
+        self._max = np.max(
+            [grown[i : i + ny, j : j + nx] for i in range(3) for j in range(3)], axis=0
+        )
+        self._g, self._n = g, n
+        self._global_max = max(float(np.max(z)), float(np.max(terrain.coarse.z_m)))
+        self._com_height_m = com_height_m
+
+    def height_m(self, r_W: np.ndarray) -> float:
+        """A lower bound of the footpads' height over the ground below the lander."""
+        g, n = self._g, self._n
+        j = int((r_W[0] - g.x0_m) // (g.posting_m * n))
+        i = int((r_W[1] - g.y0_m) // (g.posting_m * n))
+        inside = 0 <= i < self._max.shape[0] and 0 <= j < self._max.shape[1]
+        top = self._max[i, j] if inside else self._global_max
+        return float(r_W[2] - self._com_height_m - top)

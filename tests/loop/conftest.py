@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.harness.runner import WALL_CLOCK_KEYS, run_cli, run_one
+from sim.harness.runner import run_cli, run_one
+from sim.harness.summary import WALL_CLOCK_KEYS
 from sim.scenario import load_scenario
 
 SMALL_CAMERA = ["camera.width_px=320", "camera.height_px=240"]

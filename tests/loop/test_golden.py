@@ -78,8 +78,7 @@ def compare(name: str, obj) -> None:
 
 @pytest.mark.parametrize("name", sorted(RUNS))
 def test_shipped_scenario_summary_is_unchanged(name):
-    from sim.runner import run_one
-
+    from sim.harness.runner import run_one
     from sim.scenario import load_scenario
 
     path, overrides = RUNS[name]
@@ -90,8 +89,7 @@ def test_shipped_scenario_summary_is_unchanged(name):
 
 
 def test_campaign_records_are_unchanged(tmp_path):
-    from sim.montecarlo import comparable_record, load_campaign, run_campaign
-
+    from sim.campaign.montecarlo import comparable_record, load_campaign, run_campaign
     from sim.scenario import load_scenario
 
     spec = load_scenario("scenarios/hazardous.yaml", [FIXED_LATENCY])

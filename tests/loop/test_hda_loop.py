@@ -5,7 +5,8 @@ import pytest
 
 from hda.config import HdaConfig
 from hda.pipeline import HdaPipeline
-from sim.harness.recording import HDA_DETECTIONS, HDA_MASK, check_recording, read_entities
+from sim.harness.recording import HDA_DETECTIONS, HDA_MASK
+from sim.harness.replay import check_recording, read_entities
 from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
 from tests.loop.conftest import fly

@@ -7,7 +7,7 @@ import pytest
 
 from sim.cli import main
 from sim.harness import runner
-from sim.harness.recording import check_recording, pinhole_resolution
+from sim.harness.replay import check_recording, pinhole_resolution
 from tests.loop.conftest import SMALL_CAMERA, fly, strip_wall_clock
 
 

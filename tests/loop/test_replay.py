@@ -12,7 +12,7 @@ import pytest
 from browser import Browser, find_image, last_camera_frame, require_browser
 
 from sim.cli import main
-from sim.harness.recording import viewer_url
+from sim.harness.replay import viewer_url
 
 # The camera view holds the RGB frame when its pixels match the frame this closely (the
 # browser's scaling and the JPEG leave about 0.85; the labels over it drop it below 0.5).

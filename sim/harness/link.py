@@ -1,0 +1,78 @@
+"""The link between the HDA and guidance: when the selection runs, its latency, the hand-off.
+
+When the imaging window closes, the selector gets the frames that arrived and the
+reachability of sites from the current navigation state. Simulation time is the only
+clock: the selection's wall time becomes a simulated latency (or the scenario fixes it),
+and the lander keeps flying towards the ILS while it elapses. Then the site is handed to
+guidance, unless the selection was late (over the HDA budget) or found no site; either
+way the outcome is an event of the run.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from guidance.types import NavState
+from sim.harness.selectors import Selection
+from sim.scenario import ScenarioSpec
+
+
+def selection_latency_s(spec: ScenarioSpec, selection: Selection) -> tuple[float, str]:
+    """Simulated latency of a selection: fixed by the scenario, or the measured wall time."""
+    extra = spec.faults.hda_extra_latency_s
+    if spec.hda.latency_s is not None:
+        return spec.hda.latency_s + extra, "scenario"
+    return selection.compute_s + extra, "measured"
+
+
+class HdaLink:
+    """Runs the selector once the window has closed and hands its site over after the latency.
+
+    Args:
+        spec: the scenario (latency, budget).
+        selector: the site selector (`sim.harness.selectors`).
+        window_end_s: when the imaging window closes.
+        recorder: gets the selection.
+        events: the run's event log.
+    """
+
+    def __init__(self, spec: ScenarioSpec, selector, window_end_s: float, recorder, events: list):
+        self._spec, self._selector, self._recorder = spec, selector, recorder
+        self._window_end_s, self._events = window_end_s, events
+        self.selection: Selection | None = None
+        self.latency_s: float | None = None
+        self.latency_source = ""
+        self.applied_s: float | None = None
+        self.site_W: np.ndarray | None = None  # the site handed to guidance (None: the ILS)
+        self._due_s: float | None = None
+        self.wall_s = {"selection_s": 0.0}
+
+    def update(self, t: float, nav: NavState, frames: list, pilot) -> None:
+        """Select when the window has closed; apply the selection when its latency is over."""
+        if self.selection is None and t >= self._window_end_s - 1e-9:
+            t0 = time.perf_counter()
+            self.selection = self._selector.select(frames, pilot.reachability(nav))
+            self.wall_s["selection_s"] += time.perf_counter() - t0
+            self.latency_s, self.latency_source = selection_latency_s(self._spec, self.selection)
+            self._due_s = t + self.latency_s
+            self._recorder.log_selection(t, self.selection)
+        if self._due_s is not None and self.applied_s is None and t >= self._due_s:
+            self.applied_s = t
+            self._apply(t, pilot)
+
+    def _apply(self, t: float, pilot) -> None:
+        """Hand the selected site to guidance, or keep the ILS (late or no selection)."""
+        sel = self.selection
+        if self.latency_s > self._spec.hda.budget_s:
+            self._events.append(
+                {"t_s": t, "event": "selection_late", "latency_s": self.latency_s, "kept": "ils"}
+            )
+            return
+        if sel.site_W is None:
+            self._events.append({"t_s": t, "event": "no_site", "reason": sel.reason, "kept": "ils"})
+            return
+        self.site_W = np.asarray(sel.site_W, float)
+        pilot.fly_to(self.site_W)
+        self._events.append({"t_s": t, "event": "site_applied", "site_m": self.site_W.tolist()})
