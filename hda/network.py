@@ -23,7 +23,6 @@ then nearest to the frame size).
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from pathlib import Path
 
@@ -299,65 +298,3 @@ class NetworkDetector:
     def boxes(self, class_map: np.ndarray, classes=(L.ROCK, L.CRATER, L.SHADOW)) -> list:
         """The paper's box view: connected components of the predicted classes."""
         return class_boxes(class_map, classes)
-
-
-# --------------------------------------------------------------------------- latency
-def _median_ms(fn, warmup=3, runs=15) -> float:
-    for _ in range(warmup):
-        fn()
-    t = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        t.append(time.perf_counter() - t0)
-    return 1000.0 * statistics.median(t)
-
-
-def bench_network(
-    model_path=None, width: int = 1024, height: int = 768, threads: int = 2, log=print
-) -> dict:
-    """Latency of the hazard network vs the paper's architecture, same input, same runtime.
-
-    Times (3 warm-ups, median of 15): the shipped network's onnxruntime run alone and the
-    full `NetworkDetector.detect` (pre/post-processing included) on a width x height
-    frame; then the paper's MobileNetV2 + SSD + FPN-lite (untrained, exported to ONNX the
-    same way, see hda.train.ssd) with its box decoding (in the graph) and NMS (OpenCV).
-    The SSD part needs torch; without it the result says so under ``ssd_skipped``.
-
-    Returns a dict of milliseconds and the ratio ``ssd_over_network``.
-    """
-    rng = np.random.default_rng(0)
-    img = rng.integers(0, 255, (height, width, 3), dtype=np.uint8)
-    frame = Frame(img, np.eye(3), np.eye(3), np.zeros(3))
-    det = NetworkDetector(model_path, intra_op_threads=threads, full_resolution=False)
-    x, _ = det.preprocess(img)
-    res = {
-        "width": width,
-        "height": height,
-        "threads": threads,
-        "network_input": [int(x.shape[3]), int(x.shape[2])],
-        "network_ort_ms": _median_ms(lambda: det.session.run(None, {det.input_name: x})),
-        "network_detect_ms": _median_ms(lambda: det.detect(frame)),
-    }
-    try:
-        from hda.train.ssd import bench_ssd
-
-        res.update(bench_ssd(det.long_side_px, width, height, threads))
-        res["ssd_over_network"] = res["ssd_total_ms"] / res["network_detect_ms"]
-    except ImportError as e:
-        res["ssd_skipped"] = str(e)
-    if log:
-        msg = (
-            f"hazard network {width}x{height} (input {res['network_input'][0]}x"
-            f"{res['network_input'][1]}, {threads} threads): ORT {res['network_ort_ms']:.1f} ms, "
-            f"detect {res['network_detect_ms']:.1f} ms"
-        )
-        if "ssd_total_ms" in res:
-            msg += (
-                f"; paper MNv2+SSD+FPN-lite: {res['ssd_total_ms']:.1f} ms "
-                f"(ratio {res['ssd_over_network']:.2f})"
-            )
-        else:
-            msg += f"; SSD skipped: {res['ssd_skipped']}"
-        log(msg)
-    return res

@@ -119,7 +119,8 @@ def bench_hda(args) -> int:
     print(f"-- quadtree alone on the reference frame's mask ({100 * hazard:.0f} % hazard)")
     for k, grids, mean_s, n in rows:
         print(f"   {grids:>2} grid(s) ({k} per axis): {1e3 * mean_s:6.1f} ms, {n} candidates")
-    from hda.network import ModelError, bench_network
+    from hda.network import ModelError
+    from hda.train.latency import bench_network
 
     try:
         net = bench_network(None, width=1024, height=768, threads=2, log=print)

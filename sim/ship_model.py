@@ -21,7 +21,7 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
    90019, in no training split) and writes ``quality_floors.json`` just below what the
    model measures there;
 6. with ``--latency``, times the network against the paper's architecture
-   (`hda.network.bench_network`; run it on an otherwise idle machine);
+   (`hda.train.latency.bench_network`; run it on an otherwise idle machine);
 7. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
 """
 
@@ -125,8 +125,9 @@ def ship(
     Returns the card's blob ({"training": ..., "metrics": ...}).
     """
     from hda.detectors import ClassicalDetector
-    from hda.network import NetworkDetector, bench_network
+    from hda.network import NetworkDetector
     from hda.train.evaluate import evaluate, evaluate_detectors, load_items, write_card
+    from hda.train.latency import bench_network
     from hda.train.train import calibrate
 
     run_dir = Path(run_dir)

@@ -4,13 +4,10 @@ MobileNetV2 (width 1.0) + FPN-lite (P3-P7, depth 128, as the TF Object Detection
 ``ssd_mobilenet_v2_fpnlite``) + SSD heads (shared 4 x separable-conv box and class
 towers, 6 anchors per location), box decoding in the graph; NMS on the CPU with OpenCV
 (top 1000 per class, IoU 0.6, 100 kept), as a deployment would. Classes: rock, crater,
-shadow (+ background).
+shadow (+ background). Timed against the shipped network by `hda.train.latency`.
 """
 
 from __future__ import annotations
-
-import tempfile
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -40,8 +37,6 @@ def make_anchors(width: int, height: int, strides=(8, 16, 32, 64, 128)) -> np.nd
         cy, cx = np.meshgrid((np.arange(ny) + 0.5) * s, (np.arange(nx) + 0.5) * s, indexing="ij")
         base = 4.0 * s
         wh = [(base * k * np.sqrt(r), base * k / np.sqrt(r)) for k in SCALES for r in RATIOS]
-        for _w, _h in wh:
-            pass
         cell = np.stack([cx.ravel(), cy.ravel()], 1)
         a = np.concatenate(
             [np.concatenate([cell, np.tile([[w, h]], (len(cell), 1))], 1)[:, None] for w, h in wh],
@@ -52,6 +47,9 @@ def make_anchors(width: int, height: int, strides=(8, 16, 32, 64, 128)) -> np.nd
 
 
 class SsdFpnLite(nn.Module):
+    """MobileNetV2 + FPN-lite + SSD heads; forward gives decoded boxes (x0, y0, w, h)
+    in pixels and sigmoid class scores. Set ``anchors`` (`make_anchors`) before use."""
+
     def __init__(self, n_classes=3, depth=128, width=1.0):
         super().__init__()
         self.backbone = MobileNetV2(width)
@@ -118,6 +116,7 @@ def nms(boxes: np.ndarray, scores: np.ndarray, top_k=1000, iou=0.6, keep=100):
 
 
 def export_ssd(path, width: int, height: int) -> None:
+    """Export an untrained `SsdFpnLite` for a (1, 3, height, width) input to ONNX at path."""
     model = SsdFpnLite().eval()
     model.anchors = torch.from_numpy(make_anchors(width, height))
     x = torch.rand(1, 3, height, width)
@@ -130,29 +129,3 @@ def export_ssd(path, width: int, height: int) -> None:
         opset_version=17,
         dynamo=False,
     )
-
-
-def bench_ssd(long_side_px: int, width: int, height: int, threads: int = 2) -> dict:
-    """Median latency (ms) of the paper's architecture at the network's input size."""
-    from hda.network import _median_ms, make_session
-
-    s = long_side_px / max(width, height)
-    iw, ih = round(width * s), round(height * s)
-    iw, ih = iw + (-iw % 32), ih + (-ih % 32)
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "ssd.onnx"
-        torch.set_num_threads(max(1, threads))
-        export_ssd(p, iw, ih)
-        sess = make_session(p, threads)
-    x = np.random.default_rng(0).random((1, 3, ih, iw), dtype=np.float32)
-
-    def full():
-        b, sc = sess.run(None, {"image": x})
-        nms(b[0], sc[0])
-
-    return {
-        "ssd_input": [iw, ih],
-        "ssd_anchors": int(len(make_anchors(iw, ih))),
-        "ssd_ort_ms": _median_ms(lambda: sess.run(None, {"image": x})),
-        "ssd_total_ms": _median_ms(full),
-    }
