@@ -6,28 +6,20 @@ from hda.config import HdaConfig
 from hda.pipeline import STAGES, HdaPipeline
 
 
-def bench_hda(
-    n_runs=100, frames=None, config: HdaConfig | None = None, seed=0, width_px=1024, warmup=2
-) -> dict:
+def bench_hda(frames, n_runs=100, config: HdaConfig | None = None, warmup=2) -> dict:
     """Average wall-clock time of each HDA stage over n_runs.
 
     Args:
+        frames: the window of frames to run on (`lander bench hda` renders the imaging
+            window; the tests use synthetic frames).
         n_runs: timed runs.
-        frames: the window of frames to run on (default: three synthetic approach frames,
-            width_px wide, from hda.synthetic).
         config: pipeline configuration (default HdaConfig()).
-        seed: seed of the synthetic frames.
-        width_px: width of the synthetic frames.
         warmup: untimed runs first.
 
     Returns:
         dict with 'stages' {stage: {'mean_s', 'std_s', 'max_s'}}, 'n_runs', 'n_frames',
         'image_px' (w, h), 'n_sites' (of the last run), 'config' (detector, site_finder).
     """
-    if frames is None:
-        from hda.synthetic import approach_frames, make_terrain
-
-        frames, _ = approach_frames(make_terrain(seed, n_rocks=150), seed, width_px=width_px)
     pipe = HdaPipeline(config)
     for _ in range(warmup):
         pipe.run(frames)

@@ -3,7 +3,7 @@ about a second per 1024 px frame)."""
 
 import pytest
 
-from hda.synthetic import approach_frames, make_terrain
+from tests.hda.synthetic import approach_frames, make_terrain
 
 
 @pytest.fixture(scope="session")

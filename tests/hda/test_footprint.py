@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hda import footprint as fp
-from hda.synthetic import PAPER_K, PAPER_SIZE_PX, scaled_K
+from tests.hda.synthetic import PAPER_K, PAPER_SIZE_PX, scaled_K
 
 R0_W = np.array([-400.0, 0.0, 400.0])  # 400 m altitude, 400 m downrange
 

@@ -12,7 +12,7 @@ from hda.sfm import (
     projection_matrix,
     triangulate_dlt,
 )
-from hda.synthetic import scaled_K
+from tests.hda.synthetic import scaled_K
 
 
 def test_fundamental_matrix_and_dlt_exact():

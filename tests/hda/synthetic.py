@@ -1,4 +1,4 @@
-"""Synthetic frames in pure numpy/OpenCV, for tests and benchmarks (no simulator).
+"""Synthetic frames in pure numpy/OpenCV, for the hda tests (no simulator).
 
 A heightfield (gentle multi-scale relief plus Gaussian bumps as rocks) with a
 procedural, corner-rich albedo is ray-cast per pixel from cameras on the approach
@@ -104,7 +104,9 @@ def make_terrain(
         relief_m: amplitude of the gentle large-scale relief [m].
         tilt_deg: slope of an overall plane tilted about y (rising towards +x) [deg].
         rock_region_m: rocks are placed in [-r, r]^2.
-        sun_elevation_deg: sun elevation; it shines from -x (behind the lander).
+        sun_elevation_deg: sun elevation. The sun stands towards +x (``sun_W`` =
+            (cos el, 0, sin el)), ahead of a lander approaching from -x: the cameras
+            of `approach_frames` look up-sun, and slopes facing +x are the lit ones.
         rock_height_m: range of rock heights [m].
 
     Returns:
