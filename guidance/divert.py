@@ -99,6 +99,64 @@ def _dynamics_np(vehicle: VehicleParams):
     return f
 
 
+def _dynamics_sx(vehicle: VehicleParams):
+    """The planner's dynamics (x = [r_W, v_W, m], u = [T_W, Gamma], physical units):
+    mass flow follows the slack Gamma, equal to |T| at the solution."""
+    g_W = ca.DM([0.0, 0.0, -vehicle.gravity_mps2])
+    c = vehicle.exhaust_speed_mps
+
+    def f(x, u):
+        return ca.vertcat(x[3:6], u[0:3] / x[6] + g_W, -u[3] / c)
+
+    return f
+
+
+class _Constraints:
+    """The NLP's constraint vector, built in order: expressions, bounds, named slices."""
+
+    def __init__(self):
+        self.exprs: list = []
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        self.slices: dict[str, slice] = {}
+        self._size = 0
+
+    def add(self, name: str, expr, lo, hi) -> None:
+        """Append expr with bounds lo <= expr <= hi (scalars broadcast) under name."""
+        size = int(expr.numel())
+        self.exprs.append(expr)
+        self.lower.extend(np.broadcast_to(lo, (size,)).tolist())
+        self.upper.extend(np.broadcast_to(hi, (size,)).tolist())
+        self.slices[name] = slice(self._size, self._size + size)
+        self._size += size
+
+
+def _make_solvers(nlp: dict, cfg: PlannerConfig):
+    """The cold and the warm-start IPOPT solvers of the same NLP."""
+    base = {
+        "print_time": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": cfg.tol,
+        "ipopt.constr_viol_tol": 1e-10,
+        "ipopt.max_iter": cfg.max_iter,
+        "ipopt.max_wall_time": cfg.max_cpu_s,
+        "ipopt.linear_solver": "mumps",
+    }
+    warm = dict(base)
+    warm.update(
+        {
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-4,
+        }
+    )
+    return ca.nlpsol("divert_cold", "ipopt", nlp, base), ca.nlpsol(
+        "divert_warm", "ipopt", nlp, warm
+    )
+
+
 def integrate_plan(
     plan: Plan, vehicle: VehicleParams, substeps: int = 50
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -193,50 +251,44 @@ class DivertPlanner:
 
     # ----------------------------------------------------------------- construction
     def _build(self) -> None:
-        veh, cfg, n = self.vehicle, self.config, self.config.n_nodes
+        """Build the scaled NLP once: its variables, constraints, bounds and solvers."""
+        n = self.config.n_nodes
         self._x_scale = np.array([_LENGTH_SCALE_M] * 3 + [_SPEED_SCALE_MPS] * 3 + [_MASS_SCALE_KG])
-        t_scale = veh.thrust_max_N
-        c = veh.exhaust_speed_mps
-        g_W = ca.DM([0.0, 0.0, -veh.gravity_mps2])
-
         xs = ca.SX.sym("x", 7, n + 1)  # scaled states
         us = ca.SX.sym("u", 4, n)  # scaled [T_W, Gamma]
         tfs = ca.SX.sym("tf")  # scaled final time
         # Parameters: initial state (7, physical), target (3), objective weights (2).
         p = ca.SX.sym("p", 12)
+        g = _Constraints()
+        objective = self._add_constraints(g, xs, us, tfs, p)
+        self._g_slices = g.slices
+        self._w = ca.vertcat(ca.vec(xs), ca.vec(us), tfs)
+        self._n_w = int(self._w.numel())
+        nlp = {"x": self._w, "p": p, "f": objective, "g": ca.vertcat(*g.exprs)}
+        self._lbg = np.array(g.lower)
+        self._ubg = np.array(g.upper)
+        self._lbw, self._ubw = self._variable_bounds()
+        self._solver_cold, self._solver_warm = _make_solvers(nlp, self.config)
+
+    def _add_constraints(self, g: _Constraints, xs, us, tfs, p):
+        """Add the NLP's constraints to g, in the order IPOPT sees them; return the
+        objective (weighted propellant and squared horizontal landing error, scaled)."""
+        veh, n = self.vehicle, self.config.n_nodes
         x0, target, w_fuel, w_err = p[0:7], p[7:10], p[10], p[11]
-
         x_scale = ca.DM(self._x_scale)
-        tf = tfs * _TIME_SCALE_S
-        dt = tf / n
-
-        def f(x, u):
-            return ca.vertcat(x[3:6], u[0:3] / x[6] + g_W, -u[3] / c)
-
-        g_list, lbg, ubg = [], [], []
-        self._g_slices: dict[str, slice] = {}
-
-        def add(name, expr, lo, hi):
-            start = sum(int(e.numel()) for e in g_list)
-            g_list.append(expr)
-            lbg.extend(np.broadcast_to(lo, (expr.numel(),)).tolist())
-            ubg.extend(np.broadcast_to(hi, (expr.numel(),)).tolist())
-            self._g_slices[name] = slice(start, start + int(expr.numel()))
-
+        dt = tfs * _TIME_SCALE_S / n
         X = xs * ca.repmat(x_scale, 1, n + 1)
-        U = us * t_scale
+        U = us * veh.thrust_max_N
 
-        add("initial", (X[:, 0] - x0) / x_scale, 0.0, 0.0)
-        defects = []
-        for k in range(n):
-            x_next = _rk4(f, X[:, k], U[:, k], dt)
-            defects.append((X[:, k + 1] - x_next) / x_scale)
-        add("dynamics", ca.vertcat(*defects), 0.0, 0.0)
+        g.add("initial", (X[:, 0] - x0) / x_scale, 0.0, 0.0)
+        f = _dynamics_sx(veh)
+        defects = [(X[:, k + 1] - _rk4(f, X[:, k], U[:, k], dt)) / x_scale for k in range(n)]
+        g.add("dynamics", ca.vertcat(*defects), 0.0, 0.0)
 
         t_sq = ca.sum1(us[0:3, :] ** 2) - us[3, :] ** 2  # |T|^2 - Gamma^2, scaled
-        add("thrust_magnitude", t_sq.T, 0.0, 0.0)
+        g.add("thrust_magnitude", t_sq.T, 0.0, 0.0)
         tilt = us[2, :] - math.cos(veh.max_tilt_rad) * us[3, :]
-        add("tilt", tilt.T, 0.0, ca.inf)
+        g.add("tilt", tilt.T, 0.0, ca.inf)
 
         # Glide slope from the landing point (apex under the final node, at target z).
         tan2 = math.tan(veh.glide_slope_rad) ** 2
@@ -244,28 +296,24 @@ class DivertPlanner:
         land_xy_s = xs[0:2, n]
         dz_s = r_s[2, :] - target[2] / _LENGTH_SCALE_M
         dxy2 = ca.sum1((r_s[0:2, :] - ca.repmat(land_xy_s, 1, n - 1)) ** 2)
-        add("glide_slope", (tan2 * dxy2 - dz_s**2).T, -ca.inf, 0.0)
-        add("above_landing_point", dz_s.T, 0.0, ca.inf)
+        g.add("glide_slope", (tan2 * dxy2 - dz_s**2).T, -ca.inf, 0.0)
+        g.add("above_landing_point", dz_s.T, 0.0, ca.inf)
 
         v_s = xs[3:6, 1:]
-        add("speed", ca.sum1(v_s**2).T, -ca.inf, (veh.max_speed_mps / _SPEED_SCALE_MPS) ** 2)
+        g.add("speed", ca.sum1(v_s**2).T, -ca.inf, (veh.max_speed_mps / _SPEED_SCALE_MPS) ** 2)
 
         gate_z = target[2] + veh.h_term_m
-        add("gate_z", (X[2, n] - gate_z) / _LENGTH_SCALE_M, 0.0, 0.0)
+        g.add("gate_z", (X[2, n] - gate_z) / _LENGTH_SCALE_M, 0.0, 0.0)
         err_xy_s = (X[0:2, n] - target[0:2]) / _LENGTH_SCALE_M
-        add("gate_xy", err_xy_s, 0.0, 0.0)  # bounds replaced per mode at solve time
+        g.add("gate_xy", err_xy_s, 0.0, 0.0)  # bounds replaced per mode at solve time
 
         fuel_s = (xs[6, 0] - xs[6, n]) * _MASS_SCALE_KG / 100.0
-        objective = w_fuel * fuel_s + w_err * ca.sumsqr(err_xy_s)
+        return w_fuel * fuel_s + w_err * ca.sumsqr(err_xy_s)
 
-        self._w = ca.vertcat(ca.vec(xs), ca.vec(us), tfs)
-        self._n_w = int(self._w.numel())
-        nlp = {"x": self._w, "p": p, "f": objective, "g": ca.vertcat(*g_list)}
-        self._lbg = np.array(lbg)
-        self._ubg = np.array(ubg)
-
-        # Variable bounds (scaled): mass >= dry, Gamma in [rho1, rho2], tf range,
-        # terminal velocity fixed.
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled bounds on the decision vector: mass >= dry, Gamma in [rho1, rho2],
+        the tf range, the terminal velocity fixed."""
+        veh, cfg, n = self.vehicle, self.config, self.config.n_nodes
         lbw = -np.inf * np.ones(self._n_w)
         ubw = np.inf * np.ones(self._n_w)
         nx = 7 * (n + 1)
@@ -279,29 +327,7 @@ class DivertPlanner:
         )
         lbw[-1] = cfg.tf_min_s / _TIME_SCALE_S
         ubw[-1] = cfg.tf_max_s / _TIME_SCALE_S
-        self._lbw, self._ubw = lbw, ubw
-
-        base = {
-            "print_time": False,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.tol": cfg.tol,
-            "ipopt.constr_viol_tol": 1e-10,
-            "ipopt.max_iter": cfg.max_iter,
-            "ipopt.max_wall_time": cfg.max_cpu_s,
-            "ipopt.linear_solver": "mumps",
-        }
-        warm = dict(base)
-        warm.update(
-            {
-                "ipopt.warm_start_init_point": "yes",
-                "ipopt.warm_start_bound_push": 1e-6,
-                "ipopt.warm_start_mult_bound_push": 1e-6,
-                "ipopt.mu_init": 1e-4,
-            }
-        )
-        self._solver_cold = ca.nlpsol("divert_cold", "ipopt", nlp, base)
-        self._solver_warm = ca.nlpsol("divert_warm", "ipopt", nlp, warm)
+        return lbw, ubw
 
     # ----------------------------------------------------------------- helpers
     def _unpack(self, w: np.ndarray):
@@ -472,10 +498,20 @@ class DivertPlanner:
             return self._empty_plan("infeasible", state, target_W, t0, "no propellant left")
 
         gate_W = target_W + np.array([0.0, 0.0, self.vehicle.h_term_m])
-        lbg, ubg = self._lbg.copy(), self._ubg.copy()
-        sl = self._g_slices["gate_xy"]
+        plan, status = self._solve_nominal(state, x0, target_W, gate_W, warm_start, t0)
+        if plan is not None:
+            return plan
+        if not allow_min_error:
+            return self._empty_plan("infeasible", state, target_W, t0, f"nominal: {status}")
+        return self._solve_min_error(state, x0, target_W, gate_W, t0, status)
 
-        # Nominal: minimum propellant to the target, warm-started when possible.
+    def _solve_nominal(self, state, x0, target_W, gate_W, warm_start, t0):
+        """Minimum propellant to the target, warm-started when possible.
+
+        Returns:
+            (the checked 'optimal' plan, or None; the solver's status).
+        """
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
         p = np.concatenate([x0, target_W, [1.0, 0.0]])
         w_warm = self._shifted_guess(x0, state.t_s) if warm_start else None
         if w_warm is not None:
@@ -486,16 +522,22 @@ class DivertPlanner:
                 sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
         else:
             sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
-        if sol is not None:
-            plan = self._make_plan(
-                "optimal", np.array(sol["x"]).ravel(), state.t_s, target_W, t0, status
-            )
-            if plan_is_valid(plan, self.vehicle):
-                self._remember(sol, x0, state.t_s)
-                return plan
-            status = f"{status} but constraint check failed"
-        if not allow_min_error:
-            return self._empty_plan("infeasible", state, target_W, t0, f"nominal: {status}")
+        if sol is None:
+            return None, status
+        plan = self._make_plan(
+            "optimal", np.array(sol["x"]).ravel(), state.t_s, target_W, t0, status
+        )
+        if plan_is_valid(plan, self.vehicle):
+            self._remember(sol, x0, state.t_s)
+            return plan, status
+        return None, f"{status} but constraint check failed"
+
+    def _solve_min_error(self, state, x0, target_W, gate_W, t0, nominal_status) -> Plan:
+        """The two steps of G-FOLD, after the nominal problem failed with nominal_status:
+        land as near the target as possible, then spend the least propellant to get there.
+        """
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        sl = self._g_slices["gate_xy"]
 
         # G-FOLD step 1: land as near the target as possible (horizontal gate free).
         lbg1, ubg1 = lbg.copy(), ubg.copy()
@@ -504,7 +546,11 @@ class DivertPlanner:
         sol1, status1 = self._run_cold(x0, gate_W, p1, lbg1, ubg1)
         if sol1 is None:
             return self._empty_plan(
-                "infeasible", state, target_W, t0, f"nominal: {status}; min-error: {status1}"
+                "infeasible",
+                state,
+                target_W,
+                t0,
+                f"nominal: {nominal_status}; min-error: {status1}",
             )
         X1, _, _ = self._unpack(np.array(sol1["x"]).ravel())
         landing_W = np.array([X1[-1, 0], X1[-1, 1], target_W[2]])
@@ -524,7 +570,7 @@ class DivertPlanner:
             sol2, status2 = sol1, f"step 2 failed ({status2}), step-1 plan kept"
         w2 = np.array(sol2["x"]).ravel()
         plan = self._make_plan(
-            "min_error", w2, state.t_s, target_W, t0, f"nominal: {status}; {status2}"
+            "min_error", w2, state.t_s, target_W, t0, f"nominal: {nominal_status}; {status2}"
         )
         if not plan_is_valid(plan, self.vehicle):
             return self._empty_plan(
