@@ -19,7 +19,7 @@ def _mid_approach_state(planner):
     return make_state(plan.r_W[k], plan.v_W[k], plan.mass_kg[k], t_s=plan.t_s[k])
 
 
-def _check_against_reference(planner, reference, vehicle, state, target_W):
+def check_against_reference(planner, reference, vehicle, state, target_W):
     planner.reset_warm_start()
     plan = planner.solve(state, target_W)
     assert plan.status == "optimal", plan.message
@@ -35,7 +35,7 @@ def _check_against_reference(planner, reference, vehicle, state, target_W):
 @pytest.mark.parametrize("divert_m", DIVERTS_M)
 def test_diverts_from_start_meet_constraints_and_reference(planner, reference, vehicle, divert_m):
     target_W = ILS_COM_W + np.array([divert_m[0], divert_m[1], 0.0])
-    _check_against_reference(planner, reference, vehicle, make_state(), target_W)
+    check_against_reference(planner, reference, vehicle, make_state(), target_W)
 
 
 @pytest.mark.parametrize("divert_m", [(0.0, 0.0), (60.0, 100.0), (-100.0, -50.0), (120.0, 0.0)])
@@ -44,7 +44,7 @@ def test_diverts_from_mid_approach_meet_constraints_and_reference(
 ):
     state = _mid_approach_state(planner)
     target_W = ILS_COM_W + np.array([divert_m[0], divert_m[1], 0.0])
-    _check_against_reference(planner, reference, vehicle, state, target_W)
+    check_against_reference(planner, reference, vehicle, state, target_W)
 
 
 @pytest.mark.parametrize("divert_m", [(0.0, 0.0), (150.0, 150.0), (-150.0, 0.0)])

@@ -61,16 +61,32 @@ def test_blank_images_give_empty_cloud(approach):
     assert len(pc.points_W) == 0
 
 
+# Rings of pixel distance from the epipole (the image centre, forward motion) and the
+# median height errors measured there on the session's frames (terrain seed 3): 1.66,
+# 0.64 and 0.26 m.
+RINGS_PX = ((0, 100), (100, 300), (300, 700))
+
+
 @pytest.mark.slow
-def test_report_error_by_range(approach, terrain, capsys):
+def test_error_by_distance_from_the_epipole(approach, terrain, capsys):
+    """The height error falls as parallax grows away from the epipole: each ring's median
+    well below the previous one's; the outer ring's median and 95th percentile bounded."""
     pc = Sfm().reconstruct(approach)
     err = np.abs(pc.points_W[:, 2] - terrain.height_at(pc.points_W[:, 0], pc.points_W[:, 1]))
     K = approach[-1].K
     r_px = np.hypot(pc.uv_ref[:, 0] - K[0, 2], pc.uv_ref[:, 1] - K[1, 2])
+    medians_m = []
     with capsys.disabled():
-        for a, b in ((0, 100), (100, 200), (200, 300), (300, 400), (400, 700)):
+        for a, b in RINGS_PX:
             s = (r_px >= a) & (r_px < b)
+            assert s.sum() > 100, f"ring {a}-{b} px has {s.sum()} points"
+            medians_m.append(float(np.median(err[s])))
             print(
-                f"r {a}-{b} px: n={s.sum()} median {np.median(err[s]):.2f} m "
+                f"r {a}-{b} px: n={s.sum()} median {medians_m[-1]:.2f} m "
                 f"p95 {np.percentile(err[s], 95):.2f} m"
             )
+    # Each step was measured at 2.5x; asserted at 1.5x for margin.
+    assert medians_m[0] > 1.5 * medians_m[1] and medians_m[1] > 1.5 * medians_m[2], medians_m
+    outer = r_px >= RINGS_PX[-1][0]
+    assert medians_m[-1] < 0.4  # measured 0.26 m
+    assert np.percentile(err[outer], 95) < 4.0  # measured 2.6 m
