@@ -21,11 +21,11 @@ from sim.harness.loop import FlightResult, fly
 from sim.harness.navigation import Navigation
 from sim.harness.pilot import Pilot
 from sim.harness.recording import NullRecorder, Recorder
+from sim.harness.selectors import make_selector
 from sim.harness.sensors import CameraSensor, camera_mount
 from sim.harness.summary import ErrorSummary, summarise
 from sim.harness.task import LandingTask
 from sim.scenario import ScenarioSpec
-from sim.selectors import make_selector
 from sim.world.build import build
 from sim.world.camera import Camera
 from sim.world.labels import TruthLabeller

@@ -9,7 +9,6 @@ import numpy as np
 from pydantic import BaseModel
 
 from sim.errors import InputError
-from sim.scenario.hda_spec import method_registry
 from sim.scenario.spec import ScenarioSpec
 from sim.scenario.terrain_specs import TerrainSpec
 
@@ -36,12 +35,12 @@ _RENDER_NODE_BYTES = 170.0  # a heightfield node the renderer draws (camera on)
 _PIXEL_BYTES = 190.0  # a pixel of the camera: renderer, depth, labels, HDA working set
 _FRAME_PIXEL_BYTES = 12.0  # a pixel of each imaging-window frame kept for the selector
 _ROCK_BYTES = 100.0  # a rock's truth record (0.02 m rocks: 880000, +130 MB measured)
-_ROCK_NODE_BYTES = 24.0  # a fine node under a rock's disc (stamping, sim.world.terrain._rock_caps)
+_ROCK_NODE_BYTES = 24.0  # a fine node under a rock's disc (stamping, sim.world.rocks.rock_caps)
 _CRATER_BYTES = 100.0  # a crater's truth record
 
 
 def _side_nodes(extent_m: float, posting_m: float) -> float:
-    """Nodes along one side of `sim.world.terrain.centred_grid` (a float: it may be huge)."""
+    """Nodes along one side of `sim.world.grid.centred_grid` (a float: it may be huge)."""
     half = extent_m / (2.0 * posting_m)
     half = max(1.0, float(round(half))) if half < 1e15 else half
     return 2.0 * half + 1.0
@@ -56,11 +55,10 @@ def _power(x: float, y: float) -> float:
 def _rock_estimate(t: TerrainSpec, fine_side_m: float) -> tuple[float, float]:
     """Expected rocks (procedural and placed) and fine nodes under their discs.
 
-    The procedural count is the Golombek-Rapp number density (`sim.world.terrain`'s rock
-    table) over the fine area, the zone's abundance over its disc, plus fresh craters'
-    ejecta.
+    The procedural count is the Golombek-Rapp number density (`sim.world.rocks.rock_table`)
+    over the fine area, the zone's abundance over its disc, plus fresh craters' ejecta.
     """
-    from sim.world.terrain import rock_table  # local: sim.world.terrain imports this module
+    from sim.world.rocks import rock_table  # local: sim.world.rocks imports this package
 
     p = t.fine_posting_m
 
@@ -128,7 +126,7 @@ def estimate_run(spec: ScenarioSpec) -> dict:
     with np.errstate(all="ignore"):
         rocks, rock_nodes = _rock_estimate(t, (fine_side - 1.0) * t.fine_posting_m)
     craters = _crater_estimate(t)
-    camera = method_registry("selector").lookup(spec.hda.selector).needs_frames or s.record
+    camera = spec.hda.selector == "hda" or s.record
     pixels = float(spec.camera.width_px * spec.camera.height_px)
     render = _RENDER_NODE_BYTES if camera else 0.0
     terms = {

@@ -11,9 +11,9 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
     """Pre-flight checks of a resolved spec, before any work starts or anything is written.
 
     The work it asks for fits the budgets (`check_budgets`), and the files it names exist
-    and are what they claim to be: the DEM (``sim.world.dem.check_dem``) and, for the network
-    detector, the ONNX model with its metadata (``hda.network.check_model``; null = the
-    shipped model).
+    and are what they claim to be: the DEM (``sim.world.dem_terrain.check_dem``) and, for the
+    network detector, the ONNX model with its metadata (``hda.network.check_model``; null =
+    the shipped model).
 
     Args:
         spec: the resolved spec (paths as the run will open them).
@@ -35,7 +35,7 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
             raise InputError(file, "hda.model_path", str(e), line) from None
     if spec.terrain.source != "dem" or spec.terrain.dem is None:
         return
-    from sim.world.dem import check_dem  # local: only DEM scenarios need it
+    from sim.world.dem_terrain import check_dem  # local: only DEM scenarios need it
 
     key = ("terrain", "dem", "path")
     try:

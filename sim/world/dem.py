@@ -22,25 +22,23 @@ where it is the band's nodata value (or masked by GDAL), NaN, infinite, or beyon
 ``1e30`` in magnitude (the ISIS/PDS float32 special values near -3.4e38).
 
 Arrays come out in image order: row 0 is the north (top) edge, column 0 the west edge,
-and pixel (r, c) holds the height at its centre; `sim.world.terrain` flips rows to put row 0
-at the -y edge of W. Fractional pixel coordinates (``ils_rc``) count pixel centres from
-0, so the pixel's area spans ``r - 0.5 .. r + 0.5``.
+and pixel (r, c) holds the height at its centre; `sim.world.dem_terrain` flips rows to put
+row 0 at the -y edge of W. Fractional pixel coordinates (``ils_rc``) count pixel centres
+from 0, so the pixel's area spans ``r - 0.5 .. r + 0.5``.
 
-Coverage (`terrain_dem_window`, `check_dem`): the DEM's area must hold the whole fine
-heightfield (``terrain.fine_extent_m`` around the ILS), or the scenario is refused with
-both sizes named. Beyond the DEM's edge the coarse far field repeats the DEM's edge
-heights (edge replication): the camera may see that flat-extruded band when the DEM is
-smaller than ``terrain.extent_m``; ``Terrain.info["dem_padded_coarse_fraction"]`` says
-how much of the coarse grid it is.
+Coverage: `load_dem_window` can require the DEM's area to hold a square around the ILS
+(the fine heightfield: `sim.world.dem_terrain.check_dem`), or refuses the file with both
+sizes named.
 
 No data (`DemRaster.unknown`): the heights of no-data cells are filled from the nearest
 valid cell, so that rendering and physics have a surface, and the cells are returned as
-a mask; `sim.world.terrain` carries it onto the fine grid as ``Terrain.unknown_fine``.
+a mask; `sim.world.dem_terrain` carries it onto the fine grid as ``Terrain.unknown_fine``.
 
 Every problem with a file (missing, not a raster, corrupt where it is read, wrong shape,
 bands or dtype, no usable georeference or posting, ILS outside, too small, no valid
 cells) is raised as `ValueError` with a one-line message: the scenario loader
-(`sim.scenario.check_files`, via `check_dem`) turns it into an exit-2 input error.
+(`sim.scenario.check_files`, via `sim.world.dem_terrain.check_dem`) turns it into an
+exit-2 input error.
 """
 
 from __future__ import annotations
@@ -55,7 +53,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from sim.scenario import DemSpec, TerrainSpec
+from sim.scenario import DemSpec
 
 # GDAL drivers a DEM may be read with: single-file (or label + data file) rasters only.
 RASTER_DRIVERS = (
@@ -475,7 +473,7 @@ def load_dem(spec: DemSpec) -> DemRaster:
 
 
 def load_dem_window(
-    spec: DemSpec, half_size_m: float, need_half_m: float | None = None
+    spec: DemSpec, half_size_m: float, need_half_m: float | None = None, fill: bool = True
 ) -> DemRaster:
     """Load the part of a DEM within ``half_size_m`` of the ILS (plus a 4-pixel margin).
 
@@ -487,6 +485,7 @@ def load_dem_window(
         half_size_m: half-side of the square window around the ILS, m.
         need_half_m: half-side of the square around the ILS that the DEM must cover
             (the fine heightfield), m; None checks nothing.
+        fill: fill the holes (False leaves them as read: for checking a file only).
 
     Returns:
         The window's `DemRaster` (image order; ``ils_rc`` inside the window).
@@ -495,36 +494,4 @@ def load_dem_window(
         ValueError: one-line message for a bad file, an ILS outside it, or a DEM that
             does not cover ``need_half_m``.
     """
-    return _guarded(_load, spec, half_size_m, need_half_m)
-
-
-def terrain_dem_window(terrain: TerrainSpec) -> tuple[float, float]:
-    """(half_size_m, need_half_m) that `sim.world.terrain` reads a scenario's DEM with: the
-    coarse grid's half-side (1 % more) and the fine grid's half-side."""
-    from sim.world.terrain import (
-        centred_grid,  # local: sim.world.terrain imports this module lazily
-    )
-
-    fine = centred_grid(terrain.fine_extent_m, terrain.fine_posting_m)
-    coarse = centred_grid(terrain.extent_m, terrain.coarse_posting_m)
-    return max(abs(coarse.x0_m), abs(coarse.y0_m)) * 1.01, fine.x_max_m
-
-
-def check_dem(terrain: TerrainSpec) -> DemHeader:
-    """Check a scenario's DEM as `lander validate` does, without building the terrain.
-
-    Reads the header, places the ILS, checks that the DEM covers the fine heightfield
-    and reads the window the run will read (so that a file corrupt there is refused now),
-    without filling holes. For a big DTM that is a small part of the file.
-
-    Args:
-        terrain: the scenario's terrain section (source 'dem').
-
-    Returns:
-        The DEM's header.
-
-    Raises:
-        ValueError: one-line message naming what is wrong.
-    """
-    half_m, need_half_m = terrain_dem_window(terrain)
-    return _guarded(_load, terrain.dem, half_m, need_half_m, False).header
+    return _guarded(_load, spec, half_size_m, need_half_m, fill)

@@ -23,7 +23,8 @@ import mujoco
 import numpy as np
 
 from sim.scenario import ScenarioSpec
-from sim.world.terrain import Grid, Terrain
+from sim.world.grid import Grid
+from sim.world.terrain import Terrain
 
 CAMERA_NAME = "navcam"
 _LEG_ANGLES_DEG = (45.0, 135.0, 225.0, 315.0)  # legs between the axes: the camera sees past them
@@ -72,8 +73,11 @@ def lander_inertia_kgm2(spec: ScenarioSpec, mass_kg: float) -> np.ndarray:
     return np.array([ixx, ixx, izz])
 
 
-def _hfield_placement(grid: Grid) -> tuple[np.ndarray, tuple[float, float, float], float, float]:
-    """Normalised data, geom position and MuJoCo size terms of a grid."""
+def _hfield_placement(
+    grid: Grid,
+) -> tuple[np.ndarray, tuple[float, float, float], float, float, float]:
+    """Normalised data, geom position and MuJoCo size terms (x and y half-sizes, z range)
+    of a grid."""
     z = grid.z_m
     z_min, z_max = float(z.min()), float(z.max())
     z_range = max(z_max - z_min, 1e-3)
@@ -189,23 +193,50 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         texture_rng: generator for the regolith albedo texture (a terrain-derived stream).
     """
     t0 = time.perf_counter()
-    fine_data, fine_pos, frx, fry, frange = _hfield_placement(terrain.fine)
-    coarse = terrain.coarse
+    fine = _hfield_placement(terrain.fine)
+    coarse = _hfield_placement(_sunk_coarse(terrain))
+    lander_xml, geometry = _lander_xml(spec)
+    rock_xml, rock_index = _rocks_xml(terrain)
+    xml = _world_xml(spec, fine, coarse, rock_xml, lander_xml)
+    t1 = time.perf_counter()
+    model = mujoco.MjModel.from_xml_string(xml)
+    t2 = time.perf_counter()
+    # Heights and texture go in after compiling; the renderer uploads them at creation.
+    for name, data in (("fine", fine[0]), ("coarse", coarse[0])):
+        hid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, name)
+        adr = model.hfield_adr[hid]
+        model.hfield_data[adr : adr + data.size] = data.ravel()
+    # Cast shadows are baked into the fine texture from the truth shadow mask: the sun
+    # does not move during a run, the label image uses the same mask, and MuJoCo's
+    # shadow pass would draw the whole heightfield a second time every frame.
+    shadow = None
+    if spec.lighting.shadows:
+        shadow = terrain.shadow_mask(spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg)
+    _write_texture(model, "regolith_fine", texture_rng, fine=True, shadow=shadow)
+    _write_texture(model, "regolith_coarse", texture_rng, fine=False)
+    world = _named_world(model, spec, terrain, geometry, rock_index)
+    world.flight_model = _flight_model(spec, lander_xml)
+    world.build_s = {"xml_s": t1 - t0, "compile_s": t2 - t1, "fill_s": time.perf_counter() - t2}
+    return world
+
+
+def _sunk_coarse(terrain: Terrain) -> Grid:
+    """The coarse grid with the nodes well inside the fine grid sunk by `_COARSE_DROP_M`,
+    so that the fine surface is the one seen and hit where both exist."""
+    coarse, f = terrain.coarse, terrain.fine
     cz = coarse.z_m.copy()
-    # Sink the coarse field under the fine one so the fine surface is the one seen and hit.
+    frx = (f.nx - 1) * f.posting_m / 2.0
+    fry = (f.ny - 1) * f.posting_m / 2.0
     ys = coarse.y0_m + np.arange(cz.shape[0]) * coarse.posting_m
     xs = coarse.x0_m + np.arange(cz.shape[1]) * coarse.posting_m
-    f = terrain.fine
     inside_x = (xs > f.x0_m + coarse.posting_m) & (xs < f.x0_m + 2 * frx - coarse.posting_m)
     inside_y = (ys > f.y0_m + coarse.posting_m) & (ys < f.y0_m + 2 * fry - coarse.posting_m)
     cz[np.ix_(inside_y, inside_x)] -= _COARSE_DROP_M
-    coarse_data, coarse_pos, crx, cry, crange = _hfield_placement(
-        Grid(z_m=cz, x0_m=coarse.x0_m, y0_m=coarse.y0_m, posting_m=coarse.posting_m)
-    )
+    return Grid(z_m=cz, x0_m=coarse.x0_m, y0_m=coarse.y0_m, posting_m=coarse.posting_m)
 
-    sun = sun_direction_W(spec)
-    sun_pos = 600.0 * sun
-    lander_xml, geometry = _lander_xml(spec)
+
+def _rocks_xml(terrain: Terrain) -> tuple[str, list[int]]:
+    """The geoms of the geom rocks (ellipsoids) and their indices in ``terrain.rocks``."""
     rock_xml = []
     rock_index = []
     for i in terrain.geom_rock_indices:  # not every rock: there can be 1e5 stamped ones
@@ -216,9 +247,23 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
             f'{rk.z_base_m:.6g}" material="rock" contype="1" conaffinity="2"/>'
         )
         rock_index.append(int(i))
+    return "".join(rock_xml), rock_index
+
+
+def _world_xml(
+    spec: ScenarioSpec, fine: tuple, coarse: tuple, rock_xml: str, lander_xml: str
+) -> str:
+    """The world's MJCF: options, visual, assets, sun, ground geoms, lander, actuators.
+
+    ``fine`` and ``coarse`` are `_hfield_placement` results (the data goes in after
+    compiling: only its shape is used here)."""
+    fine_data, fine_pos, frx, fry, frange = fine
+    coarse_data, coarse_pos, crx, cry, crange = coarse
+    sun = sun_direction_W(spec)
+    sun_pos = 600.0 * sun
     cam = spec.camera
     tex_repeat_fine = 1
-    xml = f"""
+    return f"""
 <mujoco model="lunar_lander">
   {_options_xml(spec)}
   <visual>
@@ -251,27 +296,21 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
           material="regolith_coarse" contype="1" conaffinity="2"/>
     <geom name="fine" type="hfield" hfield="fine" pos="{_v(fine_pos)}"
           material="regolith_fine" contype="1" conaffinity="2"/>
-    {"".join(rock_xml)}
+    {rock_xml}
     {lander_xml}
   </worldbody>
   {_actuators_xml(spec)}
 </mujoco>"""
-    t1 = time.perf_counter()
-    model = mujoco.MjModel.from_xml_string(xml)
-    t2 = time.perf_counter()
-    # Heights and texture go in after compiling; the renderer uploads them at creation.
-    for name, data in (("fine", fine_data), ("coarse", coarse_data)):
-        hid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, name)
-        adr = model.hfield_adr[hid]
-        model.hfield_data[adr : adr + data.size] = data.ravel()
-    # Cast shadows are baked into the fine texture from the truth shadow mask: the sun
-    # does not move during a run, the label image uses the same mask, and MuJoCo's
-    # shadow pass would draw the whole heightfield a second time every frame.
-    shadow = None
-    if spec.lighting.shadows:
-        shadow = terrain.shadow_mask(spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg)
-    _write_texture(model, "regolith_fine", texture_rng, fine=True, shadow=shadow)
-    _write_texture(model, "regolith_coarse", texture_rng, fine=False)
+
+
+def _named_world(
+    model: mujoco.MjModel,
+    spec: ScenarioSpec,
+    terrain: Terrain,
+    geometry: LanderGeometry,
+    rock_index: list[int],
+) -> World:
+    """The `World` of a compiled model: the ids of its named parts (no flight model)."""
 
     def gid(name):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
@@ -279,7 +318,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
     lander_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "lander")
     lander_geoms = tuple(int(g) for g in np.flatnonzero(model.geom_bodyid == lander_body))
     rock_geom_to_rock = {gid(f"rock{i}"): i for i in rock_index}
-    world = World(
+    return World(
         model=model,
         spec=spec,
         terrain=terrain,
@@ -295,10 +334,7 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         torque_actuators=tuple(
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"torque_{a}") for a in "xyz"
         ),
-        flight_model=_flight_model(spec, lander_xml),
     )
-    world.build_s = {"xml_s": t1 - t0, "compile_s": t2 - t1, "fill_s": time.perf_counter() - t2}
-    return world
 
 
 def _write_texture(

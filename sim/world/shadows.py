@@ -1,7 +1,7 @@
 """Cast shadows on a heightfield from a distant sun, by a horizon march along exact sun lines.
 
 The surface between the grid nodes is the bilinear interpolation of the nodes (the
-surface `sim.world.terrain.Grid.sample` gives). A node p is in shadow when the ray from p
+surface `sim.world.grid.Grid.sample` gives). A node p is in shadow when the ray from p
 towards the sun passes below that surface somewhere ahead: some point q = p + t u
 (t > 0, u the sun's horizontal direction) has z(q) > z(p) + t tan(e) by more than
 `_SHADOW_TOL_M` (1 mm). Points beyond the grid's edge are not surface: they cast no
@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -103,7 +104,7 @@ def shadow_depth(
     """How far below the sun's grazing ray each cell lies (m); positive means shadowed.
 
     Args:
-        z_m: (ny, nx) heights; row i is y, column j is x, as in `sim.world.terrain.Grid`.
+        z_m: (ny, nx) heights; row i is y, column j is x, as in `sim.world.grid.Grid`.
         posting_m: grid spacing.
         sun_elevation_deg: sun elevation above the horizon (> 0).
         sun_azimuth_deg: sun azimuth in the grid's frame, from +x towards +y (direction
@@ -119,85 +120,144 @@ def shadow_depth(
     z64 = np.asarray(z_m, dtype=np.float64)
     z0 = float(np.median(z64)) if z64.size else 0.0
     zc, m, undo = _canonical((z64 - z0).astype(np.float32), sun_azimuth_deg)
-    ny, nx = zc.shape
     relief = float(zc.max() - zc.min()) if zc.size else 0.0
     rise = posting_m * math.hypot(1.0, m) * math.tan(math.radians(sun_elevation_deg))
-    s_max = min(relief / rise, nx - 1.0)
-    horizon = np.full((ny, nx), -np.inf, np.float32)  # max over the ray of z - rise
-    if m > 0 and ny > 1 and nx > 1:
-        # Along the ray inside a cell the surface is a quadratic in s whose s^2 term is
-        # d m, d the cell's twist z00 - z01 - z10 + z11: concave where kappa = -d m > 0.
+    s_max = min(relief / rise, zc.shape[1] - 1.0)
+    horizon = _march(zc, m, rise, s_max)
+    depth = horizon.astype(np.float64) - zc
+    depth = np.where(np.isfinite(horizon), np.maximum(depth, _NO_OCCLUDER), _NO_OCCLUDER)
+    return undo(depth)
+
+
+@dataclass(frozen=True)
+class _Curvature:
+    """Per cell, along a ray of row slope m: the surface's s^2 term inside the cell is
+    d m, d the cell's twist z00 - z01 - z10 + z11; kappa = -d m (concave where > 0),
+    floored at 1e-9, with 2 kappa and 1 / (4 kappa) kept for the march (float32)."""
+
+    kappa: np.ndarray
+    kappa2: np.ndarray
+    quarter_inv_kappa: np.ndarray
+
+    @classmethod
+    def of(cls, zc: np.ndarray, m: float) -> _Curvature:
+        """The curvature terms of the canonical grid ``zc`` for row slope ``m`` > 0."""
         twist = zc[:-1, :-1] - zc[:-1, 1:] - zc[1:, :-1] + zc[1:, 1:]
         kappa = np.maximum(-m * twist, np.float32(1e-9))
-        kappa2 = 2 * kappa
-        quarter_inv_kappa = 0.25 / kappa
-    # Pruning: a node's ray, at s columns out, is s rise above the node and inside the
-    # quadrant of rows >= i, columns >= j, whose highest node bounds the surface there; no
-    # sample beyond s_node = (that height - z) / rise can shadow the node. Each segment
-    # touches the nodes [:rows, :cols] of the bounding box of those still live.
+        return cls(kappa, 2 * kappa, 0.25 / kappa)
+
+
+def _live_extents(zc: np.ndarray, rise: float) -> tuple[np.ndarray, np.ndarray]:
+    """How far (columns along the ray) the nodes of each row onwards and of each column
+    onwards may still be shadowed: both non-increasing.
+
+    A node's ray, at s columns out, is s rise above the node and inside the quadrant of
+    rows >= i, columns >= j, whose highest node bounds the surface there; no sample
+    beyond s_node = (that height - z) / rise can shadow the node.
+    """
     quadrant = np.maximum.accumulate(np.maximum.accumulate(zc[::-1, ::-1], 0), 1)[::-1, ::-1]
     s_node = (quadrant - zc) / np.float32(rise)
-    rows_live = np.maximum.accumulate(s_node.max(axis=1)[::-1])[::-1]  # non-increasing
+    rows_live = np.maximum.accumulate(s_node.max(axis=1)[::-1])[::-1]
     cols_live = np.maximum.accumulate(s_node.max(axis=0)[::-1])[::-1]
+    return rows_live, cols_live
+
+
+def _march(zc: np.ndarray, m: float, rise: float, s_max: float) -> np.ndarray:
+    """The horizon march in the canonical frame: per node, the max over its ray of the
+    (bilinear) surface minus the ray (float32; -inf where the ray leaves the grid at once).
+
+    Each segment between cell-edge crossings touches the nodes [:rows, :cols] of the
+    bounding box of those still live (`_live_extents`).
+    """
+    ny, nx = zc.shape
+    horizon = np.full((ny, nx), -np.inf, np.float32)  # max over the ray of z - rise
+    curvature = _Curvature.of(zc, m) if m > 0 and ny > 1 and nx > 1 else None
+    rows_live, cols_live = _live_extents(zc, rise)
     bufs = [np.empty((ny, nx), np.float32) for _ in range(5)]
     prev = zc  # surface minus ray at the segment's start, for the nodes [:rows, :cols]
     breaks = _breaks(m, min(s_max, float(rows_live[0]) + 2.0))
     for s0, s1 in zip(breaks[:-1], breaks[1:], strict=True):
-        q, g = _split(float(s1))
-        n, f = _split(m * float(s1))
         live_rows = int(np.count_nonzero(rows_live >= s0))
         live_cols = int(np.count_nonzero(cols_live >= s0))
-        # nodes whose crossing is inside the grid and that may still be shadowed
-        rows = min(ny - n - (f > 0), live_rows)
-        cols = min(nx - q - (g > 0), live_cols)
-        if rows <= 0 or cols <= 0:
-            break
         bufs[0], bufs[1] = bufs[1], bufs[0]
-        end = bufs[0][:rows, :cols]
-        drop = -float(s1) * rise
-        a0 = zc[n : n + rows, q : q + cols]
-        if f > 0:
-            b0 = zc[n + 1 : n + 1 + rows, q : q + cols]
-            cv2.addWeighted(a0, 1.0 - f, b0, f, drop, dst=end)
-        elif g > 0:
-            b0 = zc[n : n + rows, q + 1 : q + 1 + cols]
-            cv2.addWeighted(a0, 1.0 - g, b0, g, drop, dst=end)
-        else:
-            cv2.add(a0, drop, dst=end)
+        end = _segment_end(zc, m, rise, float(s1), live_rows, live_cols, bufs[0])
+        if end is None:
+            break
         mid = 0.5 * float(s0 + s1)
         cn, cq = math.floor(m * mid), math.floor(mid)  # the cell the segment crosses
         crows = min(ny - cn - 1, live_rows)
         ccols = min(nx - cq - 1, live_cols)
         if m > 0 and crows > 0 and ccols > 0:
-            # Inside the cell, t in [0, L] columns from the segment's start, the surface
-            # minus the ray is g(t) = a + p t - kappa t^2, p = (c - a) / L + kappa L, with
-            # a, c its values at the ends. Its maximum over the segment is at
-            # t = w / (2 kappa), w = clip(p, 0, 2 kappa L): a + w (2 p - w) / (4 kappa),
-            # which is max(a, c) where the vertex is outside (or the cell convex: kappa
-            # is floored at 1e-9). In units of L (p~ = p / L, w~ = w / L):
-            # a + L^2 w~ (2 p~ - w~) / (4 kappa).
-            length = float(s1 - s0)
             cells = (slice(cn, cn + crows), slice(cq, cq + ccols))
-            a, c = prev[:crows, :ccols], end[:crows, :ccols]
-            p, w, v = (b[:crows, :ccols] for b in bufs[2:])
-            inv_l2 = 1.0 / (length * length)
-            cv2.addWeighted(c, inv_l2, a, -inv_l2, 0.0, dst=p)
-            cv2.add(p, kappa[cells], dst=p)
-            cv2.max(p, 0.0, dst=w)
-            cv2.min(w, kappa2[cells], dst=w)
-            cv2.addWeighted(p, 2.0, w, -1.0, 0.0, dst=v)
-            cv2.multiply(v, w, dst=v, scale=length * length)
-            cv2.multiply(v, quarter_inv_kappa[cells], dst=v)
-            cv2.add(v, a, dst=v)
+            v = _segment_cell_max(prev, end, curvature, cells, float(s1 - s0), bufs[2:])
             croi = horizon[:crows, :ccols]
             cv2.max(croi, v, dst=croi)
-        if not (m > 0 and (crows, ccols) == (rows, cols)):  # else the segment's max has c
-            roi = horizon[:rows, :cols]
+        if not (m > 0 and (crows, ccols) == end.shape):  # else the segment's max has c
+            roi = horizon[: end.shape[0], : end.shape[1]]
             cv2.max(roi, end, dst=roi)
         prev = end
-    depth = horizon.astype(np.float64) - zc
-    depth = np.where(np.isfinite(horizon), np.maximum(depth, _NO_OCCLUDER), _NO_OCCLUDER)
-    return undo(depth)
+    return horizon
+
+
+def _segment_end(
+    zc: np.ndarray, m: float, rise: float, s1: float, live_rows: int, live_cols: int, buf
+) -> np.ndarray | None:
+    """The surface minus the ray at column offset ``s1`` (a cell-edge crossing: linear
+    interpolation along the edge), for the nodes whose crossing is inside the grid and
+    that may still be shadowed; written into ``buf``. None when there are none."""
+    ny, nx = zc.shape
+    q, g = _split(s1)
+    n, f = _split(m * s1)
+    rows = min(ny - n - (f > 0), live_rows)
+    cols = min(nx - q - (g > 0), live_cols)
+    if rows <= 0 or cols <= 0:
+        return None
+    end = buf[:rows, :cols]
+    drop = -s1 * rise
+    a0 = zc[n : n + rows, q : q + cols]
+    if f > 0:
+        b0 = zc[n + 1 : n + 1 + rows, q : q + cols]
+        cv2.addWeighted(a0, 1.0 - f, b0, f, drop, dst=end)
+    elif g > 0:
+        b0 = zc[n : n + rows, q + 1 : q + 1 + cols]
+        cv2.addWeighted(a0, 1.0 - g, b0, g, drop, dst=end)
+    else:
+        cv2.add(a0, drop, dst=end)
+    return end
+
+
+def _segment_cell_max(
+    prev: np.ndarray,
+    end: np.ndarray,
+    curvature: _Curvature,
+    cells: tuple[slice, slice],
+    length: float,
+    bufs: list[np.ndarray],
+) -> np.ndarray:
+    """The exact maximum of the surface minus the ray over a segment inside one cell,
+    for the nodes ``cells`` covers (the segment's cell, offset from each node).
+
+    Inside the cell, t in [0, L] columns from the segment's start, the surface minus the
+    ray is g(t) = a + p t - kappa t^2, p = (c - a) / L + kappa L, with a, c its values at
+    the ends. Its maximum over the segment is at t = w / (2 kappa), w = clip(p, 0, 2 kappa
+    L): a + w (2 p - w) / (4 kappa), which is max(a, c) where the vertex is outside (or the
+    cell convex: kappa is floored at 1e-9). In units of L (p~ = p / L, w~ = w / L):
+    a + L^2 w~ (2 p~ - w~) / (4 kappa).
+    """
+    crows = cells[0].stop - cells[0].start
+    ccols = cells[1].stop - cells[1].start
+    a, c = prev[:crows, :ccols], end[:crows, :ccols]
+    p, w, v = (b[:crows, :ccols] for b in bufs)
+    inv_l2 = 1.0 / (length * length)
+    cv2.addWeighted(c, inv_l2, a, -inv_l2, 0.0, dst=p)
+    cv2.add(p, curvature.kappa[cells], dst=p)
+    cv2.max(p, 0.0, dst=w)
+    cv2.min(w, curvature.kappa2[cells], dst=w)
+    cv2.addWeighted(p, 2.0, w, -1.0, 0.0, dst=v)
+    cv2.multiply(v, w, dst=v, scale=length * length)
+    cv2.multiply(v, curvature.quarter_inv_kappa[cells], dst=v)
+    cv2.add(v, a, dst=v)
+    return v
 
 
 def shadow_mask(
@@ -301,7 +361,7 @@ def rock_shadow_length(
     Measured: the farthest shadowed node along the anti-sun direction, from the rock's
     centre (a node), on a grid of posting min(R / 10, expected / 60). Expected: h / tan(e)
     for a cone (its apex casts the tip); sqrt(R^2 + (h / tan e)^2) for a half-ellipsoid
-    cap like `sim.world.terrain`'s rocks (where the grazing ray tangent to it lands). A cone's
+    cap like `sim.world.rocks`' rocks (where the grazing ray tangent to it lands). A cone's
     shadow ends in a sharp wedge that nodes off its axis miss: measure it along grid
     lines or diagonals.
     """

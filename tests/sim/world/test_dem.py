@@ -13,7 +13,8 @@ from rasterio.transform import Affine
 
 from sim.cli import main
 from sim.scenario import DemSpec, PlacedRock, TerrainSpec
-from sim.world.dem import check_dem, load_dem, load_dem_window, read_dem_header
+from sim.world.dem import load_dem, load_dem_window, read_dem_header
+from sim.world.dem_terrain import check_dem
 from sim.world.terrain import build_terrain
 
 ROWS, COLS = 240, 300

@@ -145,7 +145,7 @@ def _rock_on_flat_ground(shape, h_m, radius_m, posting_m, reach_m):
     rho = np.hypot(x, y) / radius_m
     if shape == "cone":
         z = h_m * np.clip(1 - rho, 0, None)
-    else:  # a half-ellipsoid cap, as sim.world.terrain's rocks
+    else:  # a half-ellipsoid cap, as sim.world.rocks' rocks
         z = h_m * np.sqrt(np.clip(1 - rho**2, 0, None))
     return x, y, z
 

@@ -8,13 +8,10 @@ import pytest
 from scipy import ndimage
 
 from sim.scenario import CraterSpec, PlacedCrater, PlacedRock, RockSpec, TerrainSpec
-from sim.world.terrain import (
-    MAX_GEOM_ROCKS,
-    RMS_SLOPE_BASELINE_M,
-    Grid,
-    build_terrain,
-    rock_abundance_q,
-)
+from sim.world.grid import Grid
+from sim.world.relief import RMS_SLOPE_BASELINE_M
+from sim.world.rocks import MAX_GEOM_ROCKS, rock_abundance_q
+from sim.world.terrain import build_terrain
 
 # A flat, empty world for shape tests: no relief, no procedural craters or rocks.
 FLAT = dict(rms_slope_deg=0.0, craters=CraterSpec(density_scale=0.0), rocks=RockSpec(abundance_k=0))
