@@ -5,11 +5,15 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class HdaConfig:
-    """HDA settings. Defaults follow the paper where it gives a number.
+    """HDA settings. Defaults follow the paper where it gives a number, and are the one
+    set of defaults: a scenario's ``hda`` section (`sim.scenario.HdaSpec`) takes its
+    defaults from here, so a scenario that sets nothing flies these.
 
     Attributes:
-        detector: 'labels' (truth labels, perfect perception), 'classical' or 'network'.
-        site_finder: 'quadtree' (the paper) or 'distance' (distance transform).
+        detector: name of a registered detector (`hda.detectors.DETECTORS`): 'labels'
+            (truth labels, perfect perception), 'classical' or 'network'.
+        site_finder: name of a registered site finder (`hda.sites.SITE_FINDERS`):
+            'distance' (distance transform) or 'quadtree' (the paper's).
         vfde_m: vehicle footprint plus GNC dispersion: the minimum safe diameter [m].
         safety_margin_m: extra clearance added around hazards by dilating the mask [m].
         max_slope_deg: slope tolerance [deg].
@@ -21,7 +25,8 @@ class HdaConfig:
         plane_fit: 'tls' (total least squares) or 'paper' (G p = 1 in shifted coordinates).
         paper_shift_m: height of the coordinate origin above the points' centroid for the
             paper's plane fit (so the plane never passes through the origin) [m].
-        n_orb_features: ORB keypoints kept per frame (spread over a grid).
+        n_orb_features: ORB keypoints kept in the reference frame, inside the candidate
+            sites (spread over a grid).
         orb_grid: (cols, rows) of the grid the keypoints are spread over.
         orb_fast_threshold: FAST threshold of ORB (low: more corners on smooth regolith).
         ratio_test: Lowe ratio for the two nearest Hamming neighbours.
@@ -58,7 +63,7 @@ class HdaConfig:
     """
 
     detector: str = "labels"
-    site_finder: str = "quadtree"
+    site_finder: str = "distance"
     vfde_m: float = 10.0
     safety_margin_m: float = 0.5
     max_slope_deg: float = 10.0
@@ -66,7 +71,7 @@ class HdaConfig:
     roughness_measure: str = "rms"
     plane_fit: str = "tls"
     paper_shift_m: float = 1000.0
-    n_orb_features: int = 4000
+    n_orb_features: int = 12000
     orb_grid: tuple[int, int] = (8, 6)
     orb_fast_threshold: int = 7
     ratio_test: float = 0.8
@@ -91,10 +96,8 @@ class HdaConfig:
     network_full_resolution: bool = False
 
     def __post_init__(self):
-        if self.detector not in ("labels", "classical", "network"):
-            raise ValueError(f"detector must be labels|classical|network, got {self.detector!r}")
-        if self.site_finder not in ("quadtree", "distance"):
-            raise ValueError(f"site_finder must be quadtree|distance, got {self.site_finder!r}")
+        # The detector and site finder names are checked where they are looked up (the
+        # registries, when `hda.pipeline.HdaPipeline` builds them): new ones register there.
         if self.roughness_measure not in ("rms", "max"):
             raise ValueError(f"roughness_measure must be rms|max, got {self.roughness_measure!r}")
         if self.plane_fit not in ("tls", "paper"):

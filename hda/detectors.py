@@ -1,11 +1,17 @@
 """Hazard detectors: one protocol, `detect(frame) -> (H, W) uint8 class map` (hda.labels ids).
 
-- LabelsDetector: the frame's truth labels (perfect perception, for testing the rest).
-- ClassicalDetector: a non-learned baseline (dark-tail shadow threshold, local contrast
-  for rocks and crater rims).
-- NetworkDetector: the learned detector (MobileNetV2 + FPN-lite, run by onnxruntime),
-  defined in hda.network and re-exported here.
+Each detector registers in `DETECTORS` under its name, which `HdaConfig.detector` (and a
+scenario's ``hda.detector``) selects:
+
+- 'labels', LabelsDetector: the frame's truth labels (perfect perception, for testing
+  the rest).
+- 'classical', ClassicalDetector: a non-learned baseline (dark-tail shadow threshold,
+  local contrast for rocks and crater rims).
+- 'network', NetworkDetector: the learned detector (MobileNetV2 + FPN-lite, run by
+  onnxruntime), defined in hda.network and re-exported here.
 """
+
+from __future__ import annotations
 
 from typing import Protocol
 
@@ -13,20 +19,40 @@ import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.config import HdaConfig
 from hda.network import ModelError, ModelNotFoundError, NetworkDetector  # noqa: F401
+from hda.registry import Registry
 from hda.types import Frame
 
 
 class Detector(Protocol):
-    """Anything that turns a frame into a class map."""
+    """Anything that turns a frame into a class map, built from an HdaConfig."""
+
+    name: str
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> Detector:
+        """The detector with the config's settings."""
+        ...
 
     def detect(self, frame: Frame) -> np.ndarray:
         """Return an (H, W) uint8 class map in hda.labels ids."""
         ...
 
 
+DETECTORS: Registry = Registry("detector")
+
+
+@DETECTORS.register
 class LabelsDetector:
     """Perfect perception: returns the frame's truth label image."""
+
+    name = "labels"
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> LabelsDetector:
+        """The labels detector has no settings."""
+        return cls()
 
     def detect(self, frame: Frame) -> np.ndarray:
         """Return frame.labels; raises ValueError if the frame has none."""
@@ -35,6 +61,7 @@ class LabelsDetector:
         return np.asarray(frame.labels, dtype=np.uint8)
 
 
+@DETECTORS.register
 class ClassicalDetector:
     """Non-learned baseline detector.
 
@@ -50,6 +77,8 @@ class ClassicalDetector:
         min_blob_px: connected rock blobs smaller than this are dropped as texture.
     """
 
+    name = "classical"
+
     def __init__(
         self, shadow_percentile=2.0, shadow_fraction=0.35, edge_percentile=97.0, min_blob_px=12
     ):
@@ -57,6 +86,11 @@ class ClassicalDetector:
         self.shadow_fraction = shadow_fraction
         self.edge_percentile = edge_percentile
         self.min_blob_px = min_blob_px
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> ClassicalDetector:
+        """The classical detector with the config's thresholds."""
+        return cls(config.shadow_percentile, config.shadow_fraction, config.edge_percentile)
 
     def detect(self, frame: Frame) -> np.ndarray:
         """Return the class map (SAFE, ROCK, SHADOW)."""
@@ -78,16 +112,26 @@ class ClassicalDetector:
         return out
 
 
-def make_detector(config) -> Detector:
-    """Build the detector named by an HdaConfig."""
-    if config.detector == "labels":
-        return LabelsDetector()
-    if config.detector == "classical":
-        return ClassicalDetector(
-            config.shadow_percentile, config.shadow_fraction, config.edge_percentile
+@DETECTORS.register
+class ConfiguredNetworkDetector(NetworkDetector):
+    """`hda.network.NetworkDetector` (where the model contract lives) with ``from_config``."""
+
+    name = "network"
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> ConfiguredNetworkDetector:
+        """The network with the config's model, operating point and resolution."""
+        return cls(
+            config.network_model,
+            safe_logit_bias=config.network_safe_bias,
+            full_resolution=config.network_full_resolution,
         )
-    return NetworkDetector(
-        config.network_model,
-        safe_logit_bias=config.network_safe_bias,
-        full_resolution=config.network_full_resolution,
-    )
+
+
+def make_detector(config: HdaConfig) -> Detector:
+    """Build the detector named by an HdaConfig.
+
+    Raises:
+        ValueError: no detector of that name is registered (the message lists them).
+    """
+    return DETECTORS.lookup(config.detector).from_config(config)

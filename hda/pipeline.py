@@ -41,6 +41,44 @@ def check_frame(f) -> str | None:
     return None
 
 
+def _usable_frames(frames) -> tuple[list, str | None]:
+    """The frames as a list, and why they cannot be used (None when they can)."""
+    try:
+        frames = list(frames) if frames is not None else []
+    except TypeError:
+        return [], "frames is not a sequence"
+    if len(frames) == 0:
+        return frames, "no frames"
+    for i, f in enumerate(frames):
+        why = check_frame(f)
+        if why:
+            return frames, f"frame {i}: {why}"
+    if len(frames) < 2:
+        return frames, "need at least two frames for structure from motion"
+    return frames, None
+
+
+def _feature_mask(cands, shape) -> np.ndarray:
+    """uint8 mask, 255 inside the candidates' boxes: where reference features are kept."""
+    feat_mask = np.zeros(shape, np.uint8)
+    for cd in cands:
+        x0, y0, w, h = cd.box_px
+        feat_mask[max(y0, 0) : y0 + h, max(x0, 0) : x0 + w] = 255
+    return feat_mask
+
+
+def _rejection_summary(rejected, counts: dict) -> str:
+    """'reason: count, ...' of the footprint rejections, then the ranking's."""
+    why: dict[str, int] = {}
+    for r in rejected:
+        if r:
+            why[r] = why.get(r, 0) + 1
+    for k, n in counts.items():
+        if n:
+            why[k] = why.get(k, 0) + n
+    return ", ".join(f"{k}: {n}" for k, n in why.items())
+
+
 class HdaPipeline:
     """Hazard detection and site selection over a window of frames.
 
@@ -120,18 +158,9 @@ class HdaPipeline:
                 tuple(sites), reason if not sites else None, diag or Diagnostics(), timings
             )
 
-        try:
-            frames = list(frames) if frames is not None else []
-        except TypeError:
-            return done("frames is not a sequence")
-        if len(frames) == 0:
-            return done("no frames")
-        for i, f in enumerate(frames):
-            why = check_frame(f)
-            if why:
-                return done(f"frame {i}: {why}")
-        if len(frames) < 2:
-            return done("need at least two frames for structure from motion")
+        frames, why = _usable_frames(frames)
+        if why:
+            return done(why)
         c = self.config
         ref_index = c.ref_frame % len(frames)
         ref = frames[ref_index]
@@ -161,11 +190,7 @@ class HdaPipeline:
 
         t = time.perf_counter()
         # Reference features only where they are used: inside the candidates.
-        feat_mask = np.zeros(mask.shape, np.uint8)
-        for cd in cands:
-            x0, y0, w, h = cd.box_px
-            feat_mask[max(y0, 0) : y0 + h, max(x0, 0) : x0 + w] = 255
-        pc = self.sfm.reconstruct(frames, ref_index, feat_mask)
+        pc = self.sfm.reconstruct(frames, ref_index, _feature_mask(cands, mask.shape))
         timings["sfm"] = time.perf_counter() - t
         diag.update(
             points_W=pc.points_W,
@@ -182,7 +207,17 @@ class HdaPipeline:
         diag.update(plane_fits=fits, rejected=rejected)
 
         t = time.perf_counter()
-        ranked, counts = rank_sites(
+        ranked, counts = self._rank(sites, reachable)
+        timings["ranking"] = time.perf_counter() - t
+        if not ranked:
+            summary = _rejection_summary(rejected, counts)
+            return done(f"no candidate passed the checks ({summary})", Diagnostics(**diag))
+        return done(None, Diagnostics(**diag), ranked)
+
+    def _rank(self, sites, reachable: Reachable | None):
+        """Drop, cost and rank the assessed sites (`hda.ranking.rank_sites`)."""
+        c = self.config
+        return rank_sites(
             sites,
             c.max_slope_deg,
             c.max_roughness_m,
@@ -191,18 +226,6 @@ class HdaPipeline:
             c.max_sites,
             c.roughness_measure,
         )
-        timings["ranking"] = time.perf_counter() - t
-        if not ranked:
-            why = {}
-            for r in rejected:
-                if r:
-                    why[r] = why.get(r, 0) + 1
-            for k, n in counts.items():
-                if n:
-                    why[k] = why.get(k, 0) + n
-            summary = ", ".join(f"{k}: {n}" for k, n in why.items())
-            return done(f"no candidate passed the checks ({summary})", Diagnostics(**diag))
-        return done(None, Diagnostics(**diag), ranked)
 
     def _assess(self, cands, pc, ref):
         """Plane fit and footprint check of each candidate; unranked Sites."""

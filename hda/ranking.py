@@ -25,14 +25,15 @@ def cost_terms(
 
 def rank_sites(
     sites,
-    max_slope_deg=10.0,
-    max_roughness_m=0.3,
-    reachable: Reachable | None = None,
-    fuel_weight_per_kg=0.0,
-    max_sites=None,
-    roughness_measure="max",
+    max_slope_deg: float,
+    max_roughness_m: float,
+    reachable: Reachable | None,
+    fuel_weight_per_kg: float,
+    max_sites: int | None,
+    roughness_measure: str,
 ):
-    """Reject, cost and rank sites.
+    """Reject, cost and rank sites. The settings have no defaults here: they are an
+    HdaConfig's (`hda.config`, the one set of defaults).
 
     Args:
         sites: Site objects whose cost_terms hold at least area, slope, roughness (rank and
@@ -43,7 +44,7 @@ def rank_sites(
             are dropped (as are sites for which it raises), the propellant is stored and
             adds fuel_weight_per_kg * propellant_kg to J.
         fuel_weight_per_kg: weight of the propellant term [1/kg].
-        max_sites: keep at most this many.
+        max_sites: keep at most this many (None: all).
         roughness_measure: 'max' (largest plane residual) or 'rms' (RMS residual) is
             held against max_roughness_m.
 

@@ -3,24 +3,43 @@
 The mask is True on hazards. Finders work in pixels only; whether a candidate's ground
 footprint holds the VFDE is checked afterwards with the exact footprint model, so
 min_size_px is a prefilter (the smallest VFDE extent anywhere in the image).
+
+Each finder registers in `SITE_FINDERS` under its name, which `HdaConfig.site_finder`
+(and a scenario's ``hda.site_finder``) selects: 'quadtree' (`QuadtreeFinder`, the
+paper's) and 'distance' (`DistanceTransformFinder`).
 """
+
+from __future__ import annotations
 
 from typing import Protocol
 
 import cv2
 import numpy as np
 
+from hda.config import HdaConfig
+from hda.registry import Registry
 from hda.types import Candidate
 
 
 class SiteFinder(Protocol):
-    """Anything that proposes hazard-free regions of a mask."""
+    """Anything that proposes hazard-free regions of a mask, built from an HdaConfig."""
+
+    name: str
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> SiteFinder:
+        """The finder with the config's settings."""
+        ...
 
     def find(self, mask: np.ndarray, min_size_px: float, cells_out=None) -> list[Candidate]:
         """Return candidates, largest first."""
         ...
 
 
+SITE_FINDERS: Registry = Registry("site finder")
+
+
+@SITE_FINDERS.register
 class QuadtreeFinder:
     """The paper's quadtree decomposition of the hazard mask, on a few shifted grids.
 
@@ -42,9 +61,16 @@ class QuadtreeFinder:
         shifts: grid offsets per axis (1: the paper's single quadtree).
     """
 
+    name = "quadtree"
+
     def __init__(self, min_cell_px: int = 8, shifts: int = 1):
         self.min_cell_px = int(min_cell_px)
         self.shifts = max(1, int(shifts))
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> QuadtreeFinder:
+        """The quadtree with the config's smallest cell and grid shifts."""
+        return cls(config.quadtree_min_cell_px, config.quadtree_shifts)
 
     def decompose(self, mask: np.ndarray) -> list[tuple[int, int, int, int, bool]]:
         """Leaf cells (x0, y0, w, h, free) of the quadtree of a hazard mask, by level.
@@ -110,6 +136,7 @@ class QuadtreeFinder:
         ]
 
 
+@SITE_FINDERS.register
 class DistanceTransformFinder:
     """Largest hazard-free disks from the distance transform of the free area.
 
@@ -121,8 +148,15 @@ class DistanceTransformFinder:
         max_candidates: most disks returned.
     """
 
+    name = "distance"
+
     def __init__(self, max_candidates: int = 60):
         self.max_candidates = int(max_candidates)
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> DistanceTransformFinder:
+        """The finder returning at most the config's max_candidates disks."""
+        return cls(config.max_candidates)
 
     def find(self, mask, min_size_px, cells_out=None):
         """Disks of diameter >= min_size_px, largest first."""
@@ -147,8 +181,10 @@ class DistanceTransformFinder:
         return out
 
 
-def make_finder(config) -> SiteFinder:
-    """Build the site finder named by an HdaConfig."""
-    if config.site_finder == "quadtree":
-        return QuadtreeFinder(config.quadtree_min_cell_px, config.quadtree_shifts)
-    return DistanceTransformFinder(config.max_candidates)
+def make_finder(config: HdaConfig) -> SiteFinder:
+    """Build the site finder named by an HdaConfig.
+
+    Raises:
+        ValueError: no site finder of that name is registered (the message lists them).
+    """
+    return SITE_FINDERS.lookup(config.site_finder).from_config(config)

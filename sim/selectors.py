@@ -1,9 +1,15 @@
-"""Site selectors behind one interface: `ils` (blind), `oracle` (truth) and `hda`.
+"""Site selectors behind one interface (`Selector`): `ils` (blind), `oracle` (truth), `hda`.
 
 `ils` and `oracle` are the baselines any HDA is judged against: blind landing at the
 intended site, and perfect knowledge of the terrain (the upper bound). `hda` runs the
 flight software's pipeline on the frames of the imaging window with navigation poses.
 Only the oracle reads the truth; it is a baseline, not flight software.
+
+Each selector registers in `SELECTORS` under its name, which a scenario's
+``hda.selector`` (and ``lander mc --selectors``) names; `make_selector` builds it. The
+scenario validates the name against `SELECTORS`, so this module sits beside the
+scenario, below the world and the harness (which the world never imports): at run time
+it imports only the flight software; the scenario and the terrain are handed in.
 """
 
 from __future__ import annotations
@@ -11,17 +17,20 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import cv2
 import numpy as np
 
-from hda.config import HdaConfig
 from hda.network import ModelError
 from hda.pipeline import HdaPipeline
+from hda.registry import Registry
 from hda.types import Frame, HdaResult
 from sim.errors import InputError
-from sim.scenario import ScenarioSpec
-from sim.world.terrain import Terrain
+
+if TYPE_CHECKING:  # annotations only: both import the scenario, which imports this
+    from sim.scenario import ScenarioSpec
+    from sim.world.terrain import Terrain
 
 Reachable = Callable[[np.ndarray], tuple[bool, float]]
 
@@ -53,10 +62,42 @@ class Selection:
     reference_image: np.ndarray | None = None
 
 
+class Selector(Protocol):
+    """Chooses the landing site from the imaging window's frames.
+
+    Attributes:
+        name: the name it registers under (a scenario's ``hda.selector``).
+        needs_frames: whether it looks at the frames (the camera renders only for those
+            that do, or for a recording).
+    """
+
+    name: ClassVar[str]
+    needs_frames: ClassVar[bool]
+
+    @classmethod
+    def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> Selector:
+        """The selector for a scenario flown over a terrain (the truth)."""
+        ...
+
+    def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
+        """The site, from the frames delivered and guidance's reachability."""
+        ...
+
+
+SELECTORS: Registry = Registry("selector")
+
+
+@SELECTORS.register
 class IlsSelector:
     """Blind: always the intended landing site."""
 
     name = "ils"
+    needs_frames = False
+
+    @classmethod
+    def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> IlsSelector:
+        """The ILS selector has no settings."""
+        return cls()
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """The ILS, whatever the frames show."""
@@ -64,6 +105,7 @@ class IlsSelector:
         return Selection(site, None, [{"rank": 1, "centre_m": site.tolist()}])
 
 
+@SELECTORS.register
 class OracleSelector:
     """Perfect knowledge: the truly safe site nearest the ILS that guidance can reach.
 
@@ -73,6 +115,7 @@ class OracleSelector:
     """
 
     name = "oracle"
+    needs_frames = False  # it reads the truth
 
     def __init__(self, terrain: Terrain, spec: ScenarioSpec):
         self.terrain = terrain
@@ -84,6 +127,11 @@ class OracleSelector:
             max_slope_deg=min(h.max_slope_deg, spec.success.max_slope_deg),
             max_relief_m=min(h.max_hazard_height_m, spec.success.max_hazard_height_m),
         )
+
+    @classmethod
+    def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> OracleSelector:
+        """The oracle of the scenario's tolerances over the true terrain."""
+        return cls(terrain, spec)
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """The nearest reachable safe cell, kept a margin inside the safe region."""
@@ -115,32 +163,35 @@ class OracleSelector:
         return Selection(None, "no reachable safe site", compute_s=time.perf_counter() - t0)
 
 
+@SELECTORS.register
 class HdaSelector:
-    """The HDA pipeline (flight software) on the imaging window's frames."""
+    """The HDA pipeline (flight software) on the imaging window's frames.
+
+    Args:
+        spec: the scenario; its ``hda`` section is the pipeline's configuration
+            (`sim.scenario.HdaSpec.pipeline_config`).
+
+    Raises:
+        InputError: the network model is missing or unusable.
+    """
 
     name = "hda"
+    needs_frames = True
 
     def __init__(self, spec: ScenarioSpec):
         h = spec.hda
-        self.config = HdaConfig(
-            detector=h.detector,
-            site_finder=h.site_finder,
-            vfde_m=h.vfde_m,
-            safety_margin_m=h.safety_margin_m,
-            max_slope_deg=h.max_slope_deg,
-            max_roughness_m=h.max_hazard_height_m,
-            max_sites=h.max_sites,
-            n_orb_features=h.sfm_features,
-            network_model=h.model_path,
-            network_safe_bias=h.network_safe_bias,
-            network_full_resolution=h.network_full_resolution,
-        )
+        self.config = h.pipeline_config()
         try:
             self.pipeline = HdaPipeline(self.config)
         except ModelError as e:  # a missing or unusable model file is bad input
             raise InputError(
                 str(h.model_path or "hda.model_path"), "hda.model_path", str(e)
             ) from None
+
+    @classmethod
+    def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> HdaSelector:
+        """The pipeline the scenario configures (the terrain is not flight software's)."""
+        return cls(spec)
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """Run the pipeline; the best-ranked site, or why there is none."""
@@ -173,11 +224,7 @@ def site_to_dict(s) -> dict:
     }
 
 
-def make_selector(spec: ScenarioSpec, terrain: Terrain):
-    """The selector the scenario asks for."""
-    kind = spec.hda.selector
-    if kind == "ils":
-        return IlsSelector()
-    if kind == "oracle":
-        return OracleSelector(terrain, spec)
-    return HdaSelector(spec)
+def make_selector(spec: ScenarioSpec, terrain: Terrain) -> Selector:
+    """The selector the scenario asks for (``hda.selector``, validated against
+    `SELECTORS` when the scenario loads)."""
+    return SELECTORS.lookup(spec.hda.selector).from_scenario(spec, terrain)

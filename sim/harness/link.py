@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from guidance.types import NavState
-from sim.harness.selectors import Selection
 from sim.scenario import ScenarioSpec
+from sim.selectors import Selection
 
 
 def selection_latency_s(spec: ScenarioSpec, selection: Selection) -> tuple[float, str]:
@@ -32,7 +32,7 @@ class HdaLink:
 
     Args:
         spec: the scenario (latency, budget).
-        selector: the site selector (`sim.harness.selectors`).
+        selector: the site selector (`sim.selectors`).
         window_end_s: when the imaging window closes.
         recorder: gets the selection.
         events: the run's event log.

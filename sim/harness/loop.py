@@ -27,10 +27,10 @@ from sim.harness.judge import Touchdown
 from sim.harness.link import HdaLink
 from sim.harness.navigation import Navigation
 from sim.harness.pilot import Pilot
-from sim.harness.selectors import Selection
 from sim.harness.sensors import CameraSensor
 from sim.harness.task import LandingTask
 from sim.scenario import ScenarioSpec
+from sim.selectors import Selection
 from sim.world.physics import Physics
 
 

@@ -21,11 +21,11 @@ from sim.harness.loop import FlightResult, fly
 from sim.harness.navigation import Navigation
 from sim.harness.pilot import Pilot
 from sim.harness.recording import NullRecorder, Recorder
-from sim.harness.selectors import make_selector
 from sim.harness.sensors import CameraSensor, camera_mount
 from sim.harness.summary import ErrorSummary, summarise
 from sim.harness.task import LandingTask
 from sim.scenario import ScenarioSpec
+from sim.selectors import make_selector
 from sim.world.build import build
 from sim.world.camera import Camera
 from sim.world.labels import TruthLabeller
@@ -102,11 +102,10 @@ def run_one(
         spec.navigation, spec.faults, built.streams.navigation, -truth.get("mass_offset_kg", 0.0)
     )
     recording = bool(spec.sim.record and out_dir is not None)
-    needs_camera = spec.hda.selector == "hda" or recording
-    t0 = time.perf_counter()
-    camera = Camera(built.world) if needs_camera else None
-    renderer_s = time.perf_counter() - t0
     selector = make_selector(spec, built.terrain)
+    t0 = time.perf_counter()
+    camera = Camera(built.world) if selector.needs_frames or recording else None
+    renderer_s = time.perf_counter() - t0
     controller = make_controller(spec)
     try:
         result, recording_s = _fly_recorded(

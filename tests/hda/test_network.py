@@ -312,8 +312,8 @@ def test_shipped_model_quality(tmp_path):
 
 
 def test_scenario_network_options_reach_the_detector():
-    from sim.harness.selectors import HdaSelector
     from sim.scenario import load_scenario
+    from sim.selectors import HdaSelector
 
     spec = load_scenario(
         "scenarios/hazardous.yaml",

@@ -10,15 +10,19 @@ from hda.config import HdaConfig
 from hda.detectors import ClassicalDetector, LabelsDetector, NetworkDetector
 from hda.pipeline import STAGES, HdaPipeline
 
+# The quadtree and 4000 ORB features: what these tests were written against (the
+# defaults, `HdaConfig`'s and the scenarios', are the distance transform and 12000).
+PAPER = dict(site_finder="quadtree", n_orb_features=4000)
+
 
 @pytest.fixture(scope="module")
 def pipe():
-    return HdaPipeline(HdaConfig())
+    return HdaPipeline(HdaConfig(**PAPER))
 
 
 @pytest.mark.parametrize("finder", ["quadtree", "distance"])
 def test_sites_are_ranked_valid_and_off_rocks(approach, terrain, finder):
-    res = HdaPipeline(HdaConfig(site_finder=finder)).run(approach)
+    res = HdaPipeline(HdaConfig(site_finder=finder, n_orb_features=4000)).run(approach)
     assert res.reason is None and len(res.sites) >= 1
     assert [s.rank for s in res.sites] == list(range(1, len(res.sites) + 1))
     J = [s.cost_J for s in res.sites]
@@ -37,7 +41,7 @@ def test_sites_are_ranked_valid_and_off_rocks(approach, terrain, finder):
 
 
 def test_reachability_drops_and_costs(approach):
-    base = HdaPipeline(HdaConfig(fuel_weight_per_kg=0.01))
+    base = HdaPipeline(HdaConfig(fuel_weight_per_kg=0.01, **PAPER))
 
     def reachable(site_W):
         return bool(site_W[1] > 0), float(np.hypot(*site_W[:2]))
@@ -105,7 +109,7 @@ def test_detectors(approach):
 
 
 def test_classical_pipeline_runs(approach):
-    res = HdaPipeline(HdaConfig(detector="classical")).run(approach)
+    res = HdaPipeline(HdaConfig(detector="classical", **PAPER)).run(approach)
     assert res.sites or res.reason
 
 
@@ -119,7 +123,7 @@ def test_mask_dilation_grows_by_margin(approach):
 def test_bench_table(approach):
     from hda.bench import bench_hda, format_table
 
-    d = bench_hda(n_runs=2, frames=approach, warmup=0)
+    d = bench_hda(n_runs=2, frames=approach, config=HdaConfig(**PAPER), warmup=0)
     t = format_table(d)
     for s in STAGES:
         assert s in t

@@ -240,3 +240,34 @@ def test_missing_network_model_is_bad_input_and_nothing_is_written(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "hda.model_path" in err and "lander train" in err
     assert not out.exists()
+
+
+def test_the_hda_section_reaches_every_pipeline_setting_with_its_defaults():
+    from dataclasses import fields
+
+    from hda.config import HdaConfig
+    from sim.scenario import HdaSpec
+
+    # One set of defaults: a section that sets nothing configures HdaConfig().
+    assert HdaSpec().pipeline_config() == HdaConfig()
+    # What the scenarios flew before the defaults were one set.
+    assert (HdaConfig.site_finder, HdaConfig.n_orb_features) == ("distance", 12000)
+    renamed = {
+        "max_hazard_height_m": "max_roughness_m",
+        "sfm_features": "n_orb_features",
+        "model_path": "network_model",
+    }
+    harness = {"selector", "imaging_window_s", "n_frames", "latency_s", "budget_s"}
+    keys = {renamed.get(k, k) for k in HdaSpec.model_fields if k not in harness}
+    assert keys == {f.name for f in fields(HdaConfig)}
+    sets = ["hda.plane_fit=paper", "hda.roughness_measure=max", "hda.quadtree_shifts=4"]
+    sets += ["hda.orb_grid=[4, 3]", "hda.sfm_features=3000", "hda.max_hazard_height_m=0.2"]
+    config = load_scenario(None, sets).hda.pipeline_config()
+    assert (config.plane_fit, config.roughness_measure, config.quadtree_shifts) == (
+        "paper",
+        "max",
+        4,
+    )
+    assert (config.orb_grid, config.n_orb_features, config.max_roughness_m) == ((4, 3), 3000, 0.2)
+    with pytest.raises(InputError, match="hda.plane_fit: Input should be 'tls' or 'paper'"):
+        load_scenario(None, ["hda.plane_fit=svd"])
