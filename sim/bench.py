@@ -159,7 +159,7 @@ def bench_loop(args) -> int:
 
 def bench_mc(args) -> int:
     """Runs per minute with 1 and 2 local workers and a 2-worker Dask LocalCluster."""
-    from sim.campaign.montecarlo import bench_mc as run
+    from sim.campaign.bench import bench_mc as run
 
     spec = _spec(args, ["camera.width_px=1024", "camera.height_px=768"])
     n = args.repeats or 4

@@ -1,18 +1,21 @@
-"""Where campaign runs execute, behind one `concurrent.futures.Executor` interface.
+"""Where campaign runs execute: a registry of ways, each opening a `concurrent.futures.Executor`.
 
-- ``workers >= 1`` (default 1): local worker processes, started with 'spawn', one
-  run per process, so each run starts from a fresh interpreter (its own EGL context,
+Each way registers under a name (`EXECUTORS`, `make_executor`); `executor_for` picks one
+from ``lander mc``'s options:
+
+- ``local`` (``workers >= 1``, default 1): local worker processes, started with 'spawn',
+  one run per process, so each run starts from a fresh interpreter (its own EGL context,
   no state leaking between runs) and memory stays flat over long campaigns; the cost
   is one interpreter start and import per run. Workers die with the campaign process
   (`die_with_parent`) and ignore SIGINT, from their first instruction on (the
-  campaign stops them, see `make_executor`).
-- ``workers == 0``: in the calling process, one run after the other, for debugging
-  (breakpoints work). Records are the same as with worker processes.
-- ``scheduler='tcp://HOST:PORT'``: an existing dask.distributed cluster.
-- ``dask_local=K``: a dask LocalCluster of K single-threaded worker processes on the
-  loopback interface only, with no dashboard and no HTTP routes (dask's scheduler
-  always opens an HTTP server; it gets a random loopback port and serves nothing).
-  dask's own workers exit when their parent goes away.
+  campaign stops them, see `LocalProcesses.open`).
+- ``in-process`` (``workers == 0``): in the calling process, one run after the other, for
+  debugging (breakpoints work). Records are the same as with worker processes.
+- ``dask-scheduler`` (``scheduler='tcp://HOST:PORT'``): an existing dask.distributed cluster.
+- ``dask-local`` (``dask_local=K``): a dask LocalCluster of K single-threaded worker
+  processes on the loopback interface only, with no dashboard and no HTTP routes (dask's
+  scheduler always opens an HTTP server; it gets a random loopback port and serves
+  nothing). dask's own workers exit when their parent goes away.
 
 Every path runs with one thread per numeric library (`one_thread_per_library`: BLAS,
 OpenMP, OpenCV, Mesa's llvmpipe), set before the libraries load where a process is
@@ -38,6 +41,8 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import ClassVar
 
 DASK_INSTALL_HINT = "dask is not installed: pip install -e '.[dask]'"
 
@@ -85,17 +90,6 @@ def _import_dask_distributed():
     except ImportError as e:
         raise ImportError(DASK_INSTALL_HINT) from e
     return distributed
-
-
-def describe(workers: int = 1, scheduler: str | None = None, dask_local: int | None = None) -> str:
-    """One-line description of the executor these arguments select (for logs)."""
-    if scheduler:
-        return f"dask scheduler {scheduler}"
-    if dask_local:
-        return f"dask LocalCluster, {dask_local} workers"
-    if workers == 0:
-        return "in-process"
-    return f"{workers} local worker process{'es' if workers != 1 else ''}"
 
 
 # --------------------------------------------------------------------------- threads
@@ -246,27 +240,65 @@ def usable_cpus() -> int:
     return os.cpu_count() or 1
 
 
-def worker_slots(executor: cf.Executor, workers: int) -> int:
-    """How many runs the executor flies at once (for queue depth and the ETA)."""
-    client = getattr(executor, "_client", None)
-    if client is not None:  # a dask ClientExecutor
-        try:
-            return max(1, sum(client.nthreads().values()))
-        except Exception:  # noqa: BLE001 - a scheduler that does not answer: guess
-            return 1
-    return max(1, workers)
+# --------------------------------------------------------------------------- registry
+class RunExecutor:
+    """A way of executing a campaign's runs, registered under `name` (`EXECUTORS`).
+
+    Attributes:
+        name: its name in the registry.
+        retries_lost_runs: whether runs lost with a dead worker are flown again alone.
+            A dying local worker breaks the whole pool, failing innocent queued runs
+            too; dask retries a task on a fresh worker itself and fails only the guilty
+            one; in-process, nothing dies but the campaign.
+    """
+
+    name: ClassVar[str]
+    retries_lost_runs: ClassVar[bool] = False
+
+    @property
+    def parallel(self) -> int:
+        """Runs flown at the same time as far as known before it opens (for the ETA)."""
+        return 1
+
+    def open(self) -> contextlib.AbstractContextManager[cf.Executor]:
+        """Open the executor; closes it (and anything it started) when the block ends.
+
+        Leaving the block with an exception (a stop signal included) stops its runs at
+        once instead of waiting for them; queued runs are cancelled.
+        """
+        raise NotImplementedError
+
+    def slots(self, executor: cf.Executor) -> int:
+        """How many runs the open ``executor`` flies at once (for the queue depth)."""
+        return 1
 
 
-@contextmanager
-def make_executor(
-    workers: int = 1,
-    scheduler: str | None = None,
-    dask_local: int | None = None,
-) -> Iterator[cf.Executor]:
-    """Open an executor for campaign runs; closes it (and any cluster it started) on exit.
+# Name -> the class of each registered way of executing runs.
+EXECUTORS: dict[str, type[RunExecutor]] = {}
 
-    Leaving the block with an exception (a stop signal included) kills the local worker
-    processes at once instead of waiting for their runs; queued runs are cancelled.
+
+def register(cls: type[RunExecutor]) -> type[RunExecutor]:
+    """Class decorator: register ``cls`` in `EXECUTORS` under ``cls.name``."""
+    EXECUTORS[cls.name] = cls
+    return cls
+
+
+def make_executor(name: str, **options) -> RunExecutor:
+    """The registered way of executing runs called ``name``, made with ``options``.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the registered ones) or
+            out-of-range options.
+    """
+    if name not in EXECUTORS:
+        raise ValueError(f"unknown executor {name!r}; registered: {', '.join(EXECUTORS)}")
+    return EXECUTORS[name](**options)
+
+
+def executor_for(
+    workers: int = 1, scheduler: str | None = None, dask_local: int | None = None
+) -> RunExecutor:
+    """The way of executing runs that ``lander mc``'s options select.
 
     Args:
         workers: local worker processes (0: run in this process).
@@ -275,77 +307,157 @@ def make_executor(
 
     Raises:
         ValueError: for contradictory or out-of-range arguments.
-        ImportError: when dask is asked for and not installed (names the install command).
     """
     if scheduler and dask_local:
         raise ValueError("give either scheduler or dask_local, not both")
     if workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
-    if dask_local is not None and dask_local < 1:
-        raise ValueError(f"dask_local must be >= 1, got {dask_local}")
-
-    if scheduler or dask_local:
-        yield from _dask_executor(scheduler, dask_local)
-        return
-
+    if dask_local is not None:
+        return make_executor("dask-local", workers=dask_local)
+    if scheduler:
+        return make_executor("dask-scheduler", address=scheduler)
     if workers == 0:
+        return make_executor("in-process")
+    return make_executor("local", workers=workers)
+
+
+@register
+@dataclass(frozen=True)
+class InProcess(RunExecutor):
+    """In the calling process, one run after the other, one thread per library."""
+
+    name: ClassVar[str] = "in-process"
+
+    @contextmanager
+    def open(self) -> Iterator[cf.Executor]:
         previous = one_thread_per_library()
         try:
             yield InProcessExecutor()
         finally:
             restore_threads(previous)
-        return
 
-    pool = cf.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=_SpawnContext(),
-        initializer=init_worker,
-        initargs=(os.getpid(),),
-        # One run per process. Also: on CPython 3.11-3.13 a value above 1 can deadlock
-        # the pool once a worker retires (cpython gh-115634); 1 is not affected.
-        max_tasks_per_child=1,
-    )
+
+@register
+@dataclass(frozen=True)
+class LocalProcesses(RunExecutor):
+    """Local worker processes, one run each (`init_worker` sets each one up)."""
+
+    name: ClassVar[str] = "local"
+    retries_lost_runs: ClassVar[bool] = True
+    workers: int = 1
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+
+    @property
+    def parallel(self) -> int:
+        return self.workers
+
+    def slots(self, executor: cf.Executor) -> int:
+        return self.workers
+
+    @contextmanager
+    def open(self) -> Iterator[cf.Executor]:
+        pool = cf.ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=_SpawnContext(),
+            initializer=init_worker,
+            initargs=(os.getpid(),),
+            # One run per process. Also: on CPython 3.11-3.13 a value above 1 can deadlock
+            # the pool once a worker retires (cpython gh-115634); 1 is not affected.
+            max_tasks_per_child=1,
+        )
+        try:
+            yield pool
+        except BaseException:
+            kill_workers(pool)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask_slots(executor: cf.Executor) -> int:
+    """The worker threads of a dask ClientExecutor's cluster (it may grow while it runs)."""
     try:
-        yield pool
-    except BaseException:
-        kill_workers(pool)
-        raise
+        return max(1, sum(executor._client.nthreads().values()))
+    except Exception:  # noqa: BLE001 - a scheduler that does not answer: guess
+        return 1
+
+
+@contextmanager
+def _client_executor(distributed, address) -> Iterator[cf.Executor]:
+    """An executor on a dask client of ``address`` (a cluster or a scheduler address)."""
+    client = distributed.Client(address)
+    try:
+        # pure=False: every submission is its own task, even a resubmitted one.
+        executor = client.get_executor(pure=False)
+        try:
+            yield executor
+        except BaseException:
+            with contextlib.suppress(Exception):
+                executor.shutdown(wait=False)  # cancels what has not finished
+            raise
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        client.close()
 
 
-def _dask_executor(scheduler: str | None, dask_local: int | None):
-    distributed = _import_dask_distributed()
-    import dask
+@register
+@dataclass(frozen=True)
+class DaskScheduler(RunExecutor):
+    """A running dask.distributed cluster, by its scheduler's address."""
 
-    cluster = None
-    if dask_local:
+    name: ClassVar[str] = "dask-scheduler"
+    address: str
+
+    def slots(self, executor: cf.Executor) -> int:
+        return _dask_slots(executor)
+
+    @contextmanager
+    def open(self) -> Iterator[cf.Executor]:
+        with _client_executor(_import_dask_distributed(), self.address) as executor:
+            yield executor
+
+
+@register
+@dataclass(frozen=True)
+class DaskLocal(RunExecutor):
+    """A dask LocalCluster of single-threaded worker processes, on loopback only."""
+
+    name: ClassVar[str] = "dask-local"
+    workers: int = 1
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise ValueError(f"dask_local must be >= 1, got {self.workers}")
+
+    @property
+    def parallel(self) -> int:
+        return self.workers
+
+    def slots(self, executor: cf.Executor) -> int:
+        return _dask_slots(executor)
+
+    @contextmanager
+    def open(self) -> Iterator[cf.Executor]:
+        distributed = _import_dask_distributed()
+        import dask
+
         # Loopback only, nothing on 8787: no dashboard, and the HTTP server the
         # scheduler opens anyway gets a random port and no routes.
         with dask.config.set(
             {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
         ):
             cluster = distributed.LocalCluster(
-                n_workers=dask_local,
+                n_workers=self.workers,
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=None,
                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                 host="127.0.0.1",
             )
-    try:
-        client = distributed.Client(cluster if cluster is not None else scheduler)
         try:
-            # pure=False: every submission is its own task, even a resubmitted one.
-            executor = client.get_executor(pure=False)
-            try:
+            with _client_executor(distributed, cluster) as executor:
                 yield executor
-            except BaseException:
-                with contextlib.suppress(Exception):
-                    executor.shutdown(wait=False)  # cancels what has not finished
-                raise
         finally:
-            client.close()
-    finally:
-        if cluster is not None:
             cluster.close()

@@ -106,7 +106,7 @@ def check_out_dir(path: str | Path, option: str = "--out") -> Path:
 
 # --------------------------------------------------------------------------- commands
 def cmd_validate(args) -> int:
-    from sim.campaign.montecarlo import check_dispersion_ranges
+    from sim.campaign.dispersions import check_dispersion_ranges
 
     spec = _load(args)
     try:  # only `lander mc` draws the dispersions (`lander run` ignores them): check here

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from sim.errors import InputError
 
-# `sim.campaign.montecarlo.MAX_RUNS` and `DEFAULT_RUN_FN`, repeated so that building the parser
-# imports nothing heavy (a test keeps them equal).
+# `sim.campaign.run.MAX_RUNS` and `sim.campaign.worker.DEFAULT_RUN_FN`, repeated so that
+# building the parser imports nothing heavy (a test keeps them equal).
 MAX_RUNS = 1_000_000
 DEFAULT_RUN_FN = "sim.harness.runner:run_one"
 
@@ -191,13 +191,10 @@ def main(args) -> int:
             raise InputError(str(d), "", "not a campaign folder (no campaign.json)")
         print(f"wrote {write_report(d)}")
         return 0
-    from sim.campaign.montecarlo import (
-        SELECTORS,
-        CampaignInterrupted,
-        campaign_folder_name,
-        format_summary,
-        run_campaign,
-    )
+    from sim.campaign.records import SELECTORS
+    from sim.campaign.run import format_summary, run_campaign
+    from sim.campaign.signals import CampaignInterrupted
+    from sim.campaign.store import campaign_folder_name
     from sim.scenario import load_scenario
 
     selectors = [s.strip() for s in args.selectors.split(",")] if args.selectors else None

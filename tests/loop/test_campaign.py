@@ -5,7 +5,8 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
-from sim.campaign.montecarlo import comparable_record, load_campaign
+from sim.campaign.records import comparable_record
+from sim.campaign.store import load_campaign
 from sim.cli import main
 
 LOW_RES = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]

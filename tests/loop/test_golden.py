@@ -89,7 +89,9 @@ def test_shipped_scenario_summary_is_unchanged(name):
 
 
 def test_campaign_records_are_unchanged(tmp_path):
-    from sim.campaign.montecarlo import comparable_record, load_campaign, run_campaign
+    from sim.campaign.records import comparable_record
+    from sim.campaign.run import run_campaign
+    from sim.campaign.store import load_campaign
     from sim.scenario import load_scenario
 
     spec = load_scenario("scenarios/hazardous.yaml", [FIXED_LATENCY])

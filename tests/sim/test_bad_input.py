@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.campaign.montecarlo import check_dispersion_ranges
+from sim.campaign.dispersions import check_dispersion_ranges
 from sim.scenario import MAX_YAML_ALIASES, check_budgets, estimate_run, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from sim.campaign.montecarlo import run_campaign
+from sim.campaign.run import run_campaign
 from sim.cli import build_parser, main
 from sim.mc_cli import expand_shorthand
 from sim.scenario import load_scenario
@@ -89,7 +89,14 @@ def test_mc_run_of_a_missing_scenario_exits_2(tmp_path, capsys):
 def test_mc_report_rewrites_a_campaigns_report(tmp_path, capsys):
     spec = load_scenario(None, ["name=cli-report"])
     run_campaign(
-        spec, 2, 0, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False, report=False
+        spec,
+        2,
+        0,
+        tmp_path,
+        workers=0,
+        run_fn="tests.sim.campaign.fake_runs:fast_run",
+        progress=False,
+        report=False,
     )
     assert not (tmp_path / "report.html").exists()
     assert main(["mc", "report", str(tmp_path)]) == 0

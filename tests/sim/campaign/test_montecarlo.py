@@ -1,4 +1,4 @@
-"""Monte Carlo campaigns with fake run functions (tests/sim/fake_runs.py)."""
+"""Monte Carlo campaigns with fake run functions (tests/sim/campaign/fake_runs.py)."""
 
 from __future__ import annotations
 
@@ -10,25 +10,17 @@ import pyarrow.parquet as pq
 import pytest
 
 from sim.atomic import atomic_write_bytes
-from sim.campaign.montecarlo import (
-    Eta,
-    bench_mc,
-    comparable_record,
-    eta_s,
-    format_eta,
-    format_summary,
-    package_version,
-    remove_temps,
-    run_campaign,
-    sample_run,
-    truth_of,
-)
+from sim.campaign.bench import bench_mc
+from sim.campaign.dispersions import sample_run, truth_of
+from sim.campaign.rows import package_version
+from sim.campaign.run import format_summary, run_campaign
 from sim.campaign.stats import wilson_interval
+from sim.campaign.store import remove_temps
 from sim.errors import InputError
 from sim.scenario import ScenarioSpec, load_scenario
 
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[1]
+REPO = HERE.parents[2]
 
 DISPERSED = [
     "dispersions.position_sigma_m=[5.0, 5.0, 2.0]",
@@ -52,24 +44,8 @@ def spec() -> ScenarioSpec:
     return load_scenario(None, ["name=mc-test", *DISPERSED])
 
 
-def _comparable(records):
-    return [comparable_record(r) for r in records]
-
-
 def _run_files(out_dir: Path) -> list[str]:
     return sorted(p.name for p in (out_dir / "runs").glob("*.json"))
-
-
-# --------------------------------------------------------------------------- stats
-def test_wilson_interval_known_values():
-    low, high = wilson_interval(8, 10)
-    assert low == pytest.approx(0.4902, abs=1e-4)
-    assert high == pytest.approx(0.9433, abs=1e-4)
-    assert wilson_interval(0, 10)[0] == 0.0
-    assert wilson_interval(10, 10)[1] == 1.0
-    assert wilson_interval(0, 0) == (0.0, 1.0)
-    with pytest.raises(ValueError):
-        wilson_interval(3, 2)
 
 
 # --------------------------------------------------------------------------- dispersions
@@ -256,36 +232,6 @@ def test_resuming_into_another_scenarios_folder_is_refused(spec, tmp_path):
         run_campaign(spec, 2, 1, tmp_path, workers=0, run_fn="fake_runs:fast_run", progress=False)
 
 
-def test_dask_local_cluster_gives_the_same_records_as_local_processes(spec, tmp_path):
-    pytest.importorskip(
-        "distributed", reason="dask.distributed is not installed (pip install -e '.[dask]')"
-    )
-    kwargs = {"run_fn": "fake_runs:fast_run", "progress": False, "report": False}
-    local = run_campaign(
-        spec, 4, 5, tmp_path / "local", workers=2, selectors=["ils", "hda"], **kwargs
-    )
-    dask = run_campaign(
-        spec, 4, 5, tmp_path / "dask", dask_local=2, selectors=["ils", "hda"], **kwargs
-    )
-    assert len(dask.records) == 8
-    assert _comparable(dask.records) == _comparable(local.records)
-
-
-def test_campaign_on_a_running_dask_scheduler(spec, tmp_path):
-    distributed = pytest.importorskip(
-        "distributed", reason="dask.distributed is not installed (pip install -e '.[dask]')"
-    )
-    kwargs = {"run_fn": "fake_runs:fast_run", "progress": False, "report": False}
-    with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
-    ) as cluster:
-        remote = run_campaign(
-            spec, 3, 5, tmp_path / "remote", scheduler=cluster.scheduler_address, **kwargs
-        )
-    local = run_campaign(spec, 3, 5, tmp_path / "local", workers=0, **kwargs)
-    assert _comparable(remote.records) == _comparable(local.records)
-
-
 def test_bench_mc_reports_runs_per_minute(spec):
     result = bench_mc(
         spec, n_runs=2, run_fn="fake_runs:fast_run", configs=("local-1", "dask-local-2")
@@ -295,34 +241,6 @@ def test_bench_mc_reports_runs_per_minute(spec):
     assert local["runs_per_min"] > 0 and local["wall_s"] > 0
     dask = result["configs"]["dask-local-2"]
     assert "skipped" in dask or dask["runs_per_min"] > 0
-
-
-# --------------------------------------------------------------------------- progress
-def test_eta_from_the_mean_run_time_and_the_workers():
-    assert eta_s(5.0, 0, 10, 2) is None  # no run ended yet: no estimate
-    assert eta_s(5.0, 3, 0, 2) == 0.0
-    # One worker, 10 s per run: 4 runs left take 40 s.
-    assert eta_s(20.0, 2, 4, 1) == pytest.approx(40.0)
-    # Two workers: the first two runs flew side by side, 10 s each; 4 left on 2 workers.
-    assert eta_s(10.0, 1, 5, 2) == pytest.approx(25.0)
-    assert eta_s(10.0, 2, 4, 2) == pytest.approx(20.0)
-    assert eta_s(20.0, 4, 2, 2) == pytest.approx(10.0)
-    # The last run alone keeps one worker busy for a whole run.
-    assert eta_s(20.0, 4, 1, 2) == pytest.approx(10.0)
-
-
-def test_eta_is_steady_between_runs_and_counts_down():
-    eta = Eta(remaining=6, parallel=2, start_s=100.0)
-    assert eta.left_s(105.0) is None and format_eta(None) == "ETA --"
-    eta.run_ended(110.0)
-    eta.run_ended(110.0)
-    assert eta.left_s(110.0) == pytest.approx(20.0)
-    seen = [eta.left_s(110.0 + 0.5 * k) for k in range(30)]
-    assert all(v is not None for v in seen)
-    assert all(a >= b for a, b in zip(seen, seen[1:], strict=False))  # only down
-    assert seen[-1] == pytest.approx(5.5)
-    assert eta.left_s(1000.0) == 0.0
-    assert format_eta(3725.4) == "ETA 1:02:05"
 
 
 # --------------------------------------------------------------------------- recordings

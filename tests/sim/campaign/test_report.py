@@ -9,8 +9,8 @@ from urllib.parse import unquote, urlparse
 import pytest
 from browser import Browser, require_browser
 
-from sim.campaign.montecarlo import run_campaign
 from sim.campaign.report import write_report
+from sim.campaign.run import run_campaign
 from sim.scenario import load_scenario
 
 DISPERSED = [
@@ -44,7 +44,7 @@ def _alts(page: str) -> list[str]:
 
 
 def test_every_failure_mode_lists_its_runs_with_their_records_and_recordings(campaign):
-    from sim.campaign.montecarlo import load_campaign
+    from sim.campaign.store import load_campaign
 
     page = (campaign / "report.html").read_text()
     _, records = load_campaign(campaign)

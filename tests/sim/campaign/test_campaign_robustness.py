@@ -1,6 +1,6 @@
 """Campaigns as a batch system runs them: kills, signals, locks, bad records, budgets.
 
-Fake run functions (tests/sim/fake_runs.py) stand in for the closed loop; the real
+Fake run functions (tests/sim/campaign/fake_runs.py) stand in for the closed loop; the real
 closed loop across executors is in tests/loop/test_campaign.py.
 """
 
@@ -22,23 +22,18 @@ from pathlib import Path
 import fake_runs
 import pytest
 
-from sim import mc_cli
 from sim.campaign.executors import usable_cpus
-from sim.campaign.montecarlo import (
-    DEFAULT_RUN_FN,
-    MAX_RUNS,
-    campaign_folder_name,
-    comparable_record,
-    load_campaign,
-    record_problem,
-    run_campaign,
-)
+from sim.campaign.records import comparable_record, record_problem
+from sim.campaign.run import MAX_RUNS, run_campaign
+from sim.campaign.store import campaign_folder_name, load_campaign
+from sim.campaign.worker import DEFAULT_RUN_FN
 from sim.cli import main
+from sim.cli import mc as mc_cli
 from sim.errors import InputError
 from sim.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[1]
+REPO = HERE.parents[2]
 OVERRIDES = [
     "name=robust",
     "dispersions.position_sigma_m=[5.0, 5.0, 2.0]",
@@ -134,7 +129,7 @@ def _library_script(
         f"""
         import sys
         sys.path[:0] = [{str(REPO)!r}, {str(HERE)!r}]
-        from sim.campaign.montecarlo import run_campaign
+        from sim.campaign.run import run_campaign
         from sim.scenario import load_scenario
         if __name__ == "__main__":
             spec = load_scenario(None, {OVERRIDES!r})
