@@ -2,6 +2,9 @@
 
 from dataclasses import dataclass
 
+# The second looks of the pipeline, in the order it tries them (see HdaConfig.second_looks).
+SECOND_LOOKS = ("shadow_verified", "least_bad")
+
 
 @dataclass(frozen=True)
 class HdaConfig:
@@ -57,6 +60,19 @@ class HdaConfig:
         network_safe_bias: the network's operating point: subtracted from the safe logit
             before the argmax (larger: fewer, surer safe pixels). None: the value
             calibrated on the validation split and stored in the model's metadata.
+        second_looks: what the pipeline tries, in order, when the strict pass (the paper's:
+            every hazard class in the mask, a whole VFDE) ranks no site; () is the paper's
+            strict configuration. 'shadow_verified': shadow is unknown ground, not proven
+            hazard: candidates may hold shadow where the structure from motion has points
+            on it and the plane fit says flat and smooth. 'least_bad': as before, with
+            regions down to least_bad_diameter_m instead of the VFDE (less margin for the
+            landing error, still vetted by the plane fit). The result says which one
+            found the sites (`HdaResult.second_look`).
+        shadow_min_points: 'shadow_verified': fewest SfM points on a candidate's shadowed
+            pixels when shadow covers more than shadow_max_unverified of it.
+        shadow_max_unverified: share of a candidate that may be shadow without points on it.
+        least_bad_diameter_m: 'least_bad': the smallest region diameter accepted [m] (the
+            lander's footpads span about 4.6 m).
         network_full_resolution: run the network on the frame at its own size instead of
             resizing it to the 1024 px long side it was trained at (finds more small rocks
             on a 2592 x 1944 camera, about 9x slower; see hda/models/MODEL_CARD.md).
@@ -94,6 +110,10 @@ class HdaConfig:
     network_model: str | None = None
     network_safe_bias: float | None = None
     network_full_resolution: bool = False
+    second_looks: tuple[str, ...] = ("shadow_verified", "least_bad")
+    shadow_min_points: int = 4
+    shadow_max_unverified: float = 0.05
+    least_bad_diameter_m: float = 6.0
 
     def __post_init__(self):
         # The detector and site finder names are checked where they are looked up (the
@@ -102,5 +122,10 @@ class HdaConfig:
             raise ValueError(f"roughness_measure must be rms|max, got {self.roughness_measure!r}")
         if self.plane_fit not in ("tls", "paper"):
             raise ValueError(f"plane_fit must be tls|paper, got {self.plane_fit!r}")
+        unknown = set(self.second_looks) - set(SECOND_LOOKS)
+        if unknown:
+            raise ValueError(f"second_looks: unknown {sorted(unknown)} (one of {', '.join(SECOND_LOOKS)})")
+        if not 0 < self.least_bad_diameter_m <= self.vfde_m:
+            raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:
             raise ValueError("vfde_m must be > 0 and safety_margin_m >= 0")

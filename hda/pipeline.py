@@ -9,7 +9,7 @@ import numpy as np
 from hda import footprint as fp
 from hda.config import HdaConfig
 from hda.detectors import make_detector
-from hda.labels import hazard_mask
+from hda.labels import NOT_SAFE, SHADOW, hazard_mask
 from hda.planes import fit_plane
 from hda.ranking import Reachable, cost_terms, rank_sites
 from hda.sfm import Sfm
@@ -140,7 +140,10 @@ class HdaPipeline:
     def run(self, frames: Sequence[Frame], reachable: Reachable | None = None) -> HdaResult:
         """Run HDA on a window of frames.
 
-        Bad input never raises: it gives an HdaResult with no sites and a reason.
+        The strict pass first (the paper's: every hazard class in the mask, a whole
+        VFDE); when it ranks no site, the configured second looks in order
+        (`HdaConfig.second_looks`). Bad input never raises: it gives an HdaResult with no
+        sites and a reason.
 
         Args:
             frames: two or more frames with navigation poses.
@@ -152,46 +155,62 @@ class HdaPipeline:
         t0 = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
 
-        def done(reason, diag=None, sites=()):
+        def done(reason, diag=None, sites=(), look=None):
             timings["total"] = time.perf_counter() - t0
             return HdaResult(
-                tuple(sites), reason if not sites else None, diag or Diagnostics(), timings
+                tuple(sites), reason if not sites else None, diag or Diagnostics(), timings, look
             )
 
         frames, why = _usable_frames(frames)
         if why:
             return done(why)
-        c = self.config
-        ref_index = c.ref_frame % len(frames)
+        ref_index = self.config.ref_frame % len(frames)
         ref = frames[ref_index]
-
         t = time.perf_counter()
         try:
             class_map = self.detector.detect(ref)
         except (ValueError, FileNotFoundError) as e:
             return done(f"detection failed: {e}")
         timings["detection"] = time.perf_counter() - t
+        reasons = []
+        for look in (None, *self.config.second_looks):
+            ranked, diag, why = self._pass(frames, ref_index, class_map, reachable, timings, look)
+            if ranked:
+                return done(None, diag, ranked, look)
+            reasons.append(why if look is None else f"{look}: {why}")
+        return done("; ".join(reasons), diag)
 
+    def _pass(self, frames, ref_index, class_map, reachable, timings, look):
+        """One look for sites: mask, candidates, SfM, plane fits, ranking.
+
+        Returns (ranked sites, Diagnostics, why none)."""
+        c = self.config
+        ref = frames[ref_index]
         t = time.perf_counter()
-        mask = self.dilate(hazard_mask(class_map), ref)
-        timings["mask"] = time.perf_counter() - t
+        shadow = class_map == SHADOW if look is not None else None
+        classes = NOT_SAFE if shadow is None else tuple(k for k in NOT_SAFE if k != SHADOW)
+        mask = self.dilate(hazard_mask(class_map, classes), ref)
+        timings["mask"] += time.perf_counter() - t
         diag = dict(mask=mask, class_map=class_map, ref_index=ref_index)
         if mask.all():
-            return done("no hazard-free area in the mask", Diagnostics(**diag))
+            return (), Diagnostics(**diag), "no hazard-free area in the mask"
+        diameter_m = c.least_bad_diameter_m if look == "least_bad" else c.vfde_m
 
         t = time.perf_counter()
         cells = []
-        cands = self.finder.find(mask, self.min_size_px(ref, mask.shape), cells)
-        cands = cands[: c.max_candidates]
-        timings["site_finding"] = time.perf_counter() - t
+        min_px = self.min_size_px(ref, mask.shape)
+        if look == "least_bad":
+            min_px *= diameter_m / c.vfde_m
+        cands = self.finder.find(mask, min_px, cells)[: c.max_candidates]
+        timings["site_finding"] += time.perf_counter() - t
         diag.update(quadtree_cells=cells, candidates=cands)
         if not cands:
-            return done("no hazard-free region large enough for the VFDE", Diagnostics(**diag))
+            return (), Diagnostics(**diag), "no hazard-free region large enough for the VFDE"
 
         t = time.perf_counter()
         # Reference features only where they are used: inside the candidates.
         pc = self.sfm.reconstruct(frames, ref_index, _feature_mask(cands, mask.shape))
-        timings["sfm"] = time.perf_counter() - t
+        timings["sfm"] += time.perf_counter() - t
         diag.update(
             points_W=pc.points_W,
             points_px=pc.uv_ref,
@@ -199,20 +218,31 @@ class HdaPipeline:
             n_matches=pc.n_matches,
         )
         if len(pc.points_W) < c.min_points_per_site:
-            return done(f"too few 3D points ({len(pc.points_W)})", Diagnostics(**diag))
+            return (), Diagnostics(**diag), f"too few 3D points ({len(pc.points_W)})"
 
         t = time.perf_counter()
-        sites, fits, rejected = self._assess(cands, pc, ref)
-        timings["plane_fits"] = time.perf_counter() - t
+        sites, fits, rejected = self._assess(cands, pc, ref, diameter_m, shadow)
+        timings["plane_fits"] += time.perf_counter() - t
         diag.update(plane_fits=fits, rejected=rejected)
 
         t = time.perf_counter()
         ranked, counts = self._rank(sites, reachable)
-        timings["ranking"] = time.perf_counter() - t
+        timings["ranking"] += time.perf_counter() - t
         if not ranked:
             summary = _rejection_summary(rejected, counts)
-            return done(f"no candidate passed the checks ({summary})", Diagnostics(**diag))
-        return done(None, Diagnostics(**diag), ranked)
+            return (), Diagnostics(**diag), f"no candidate passed the checks ({summary})"
+        return ranked, Diagnostics(**diag), None
+
+    def _shadow_seen(self, cd, shadow: np.ndarray, u: np.ndarray, v: np.ndarray) -> bool:
+        """Whether a candidate's shadowed part is small, or holds enough SfM points (so
+        that its plane fit speaks for the ground under the shadow)."""
+        x0, y0, w, h = cd.box_px
+        box = shadow[max(y0, 0) : y0 + h, max(x0, 0) : x0 + w]
+        if box.size == 0 or box.mean() <= self.config.shadow_max_unverified:
+            return True
+        ui = np.clip(np.rint(u).astype(int), 0, shadow.shape[1] - 1)
+        vi = np.clip(np.rint(v).astype(int), 0, shadow.shape[0] - 1)
+        return int(shadow[vi, ui].sum()) >= self.config.shadow_min_points
 
     def _rank(self, sites, reachable: Reachable | None):
         """Drop, cost and rank the assessed sites (`hda.ranking.rank_sites`)."""
@@ -227,8 +257,12 @@ class HdaPipeline:
             c.roughness_measure,
         )
 
-    def _assess(self, cands, pc, ref):
-        """Plane fit and footprint check of each candidate; unranked Sites."""
+    def _assess(self, cands, pc, ref, diameter_m: float, shadow: np.ndarray | None = None):
+        """Plane fit and footprint check of each candidate; unranked Sites.
+
+        diameter_m: the smallest region accepted (the VFDE, or less for 'least_bad').
+        shadow: (H, W) bool where the reference frame is shadow, when shadow is unknown
+            ground to be verified (None: shadow was a hazard of the mask)."""
         c = self.config
         sites, fits, rejected = [], [], []
         u, v = pc.uv_ref[:, 0], pc.uv_ref[:, 1]
@@ -246,6 +280,10 @@ class HdaPipeline:
                 fits.append(None)
                 rejected.append("too few 3D points")
                 continue
+            if shadow is not None and not self._shadow_seen(cd, shadow, u[inside], v[inside]):
+                fits.append(None)
+                rejected.append("shadow without 3D points")
+                continue
             fit = fit_plane(P, c.plane_fit, c.paper_shift_m)
             if c.outlier_mad_k > 0:
                 # Gross SfM outliers (mis-tracks) are not relief: drop points far beyond the
@@ -258,7 +296,7 @@ class HdaPipeline:
             area, radius, centre = fp.region_on_plane(
                 boundary, cd.centre_px, ref.K, ref.R_WC, ref.r_W, fit.normal_W, fit.d_m
             )
-            if not np.isfinite(area) or 2 * radius < c.vfde_m:
+            if not np.isfinite(area) or 2 * radius < diameter_m:
                 rejected.append("footprint smaller than the VFDE")
                 continue
             rejected.append(None)

@@ -153,10 +153,13 @@ class HdaResult:
         reason: why there is no site (None when there are sites).
         diagnostics: intermediate products.
         timings_s: wall-clock seconds per stage ('detection', 'mask', 'site_finding',
-            'sfm', 'plane_fits', 'ranking', 'total').
+            'sfm', 'plane_fits', 'ranking', 'total'), summed over the passes.
+        second_look: which second look found the sites ('shadow_verified', 'least_bad';
+            `hda.config.HdaConfig.second_looks`), None when the strict pass did (or none did).
     """
 
     sites: tuple
     reason: str | None
     diagnostics: Diagnostics
     timings_s: dict
+    second_look: str | None = None

@@ -79,6 +79,8 @@ class HdaSummary:
     frames: FramesSummary
     reason: str | None
     sites: list[dict]
+    # Which second look of the pipeline found the sites (None: the strict pass, or no HDA).
+    second_look: str | None = None
 
 
 @dataclass
@@ -256,6 +258,7 @@ def _hda(spec: ScenarioSpec, result: FlightResult) -> HdaSummary:
         frames=FramesSummary(result.frames_taken, result.frames_delivered),
         reason=None if sel is None else sel.reason,
         sites=[] if sel is None else sel.sites,
+        second_look=None if sel is None or sel.hda_result is None else sel.hda_result.second_look,
     )
 
 

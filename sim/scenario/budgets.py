@@ -9,6 +9,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from sim.errors import InputError
+from sim.scenario.hda_spec import method_registry
 from sim.scenario.spec import ScenarioSpec
 from sim.scenario.terrain_specs import TerrainSpec
 
@@ -126,7 +127,7 @@ def estimate_run(spec: ScenarioSpec) -> dict:
     with np.errstate(all="ignore"):
         rocks, rock_nodes = _rock_estimate(t, (fine_side - 1.0) * t.fine_posting_m)
     craters = _crater_estimate(t)
-    camera = spec.hda.selector == "hda" or s.record
+    camera = method_registry("selector").lookup(spec.hda.selector).needs_frames or s.record
     pixels = float(spec.camera.width_px * spec.camera.height_px)
     render = _RENDER_NODE_BYTES if camera else 0.0
     terms = {

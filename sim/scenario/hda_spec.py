@@ -182,6 +182,34 @@ class HdaSpec(StrictSpec):
         description="Run the network on the full frame instead of resized to the long side "
         "it was trained at (1024 px for the shipped model); slower.",
     )
+    second_looks: list[Literal["shadow_verified", "least_bad"]] = Field(
+        list(HdaConfig.second_looks),
+        title="Second looks",
+        description="What the HDA tries, in order, when its strict pass (the paper's: every "
+        "hazard class, a whole VFDE) ranks no site: 'shadow_verified' (shadow is unknown "
+        "ground, accepted where the structure from motion has points on it and the plane "
+        "fit says flat and smooth), 'least_bad' (the same with regions down to "
+        "least_bad_diameter_m). [] = the paper's strict configuration. The summary says "
+        "which one found the site (hda.second_look).",
+    )
+    shadow_min_points: Annotated[int, Field(ge=1, le=1000)] = Field(
+        HdaConfig.shadow_min_points,
+        title="Points on a shadow",
+        description="Second look 'shadow_verified': the fewest 3D points on a candidate's "
+        "shadowed pixels when shadow covers more than shadow_max_unverified of it.",
+    )
+    shadow_max_unverified: Annotated[float, Field(ge=0, le=1)] = Field(
+        HdaConfig.shadow_max_unverified,
+        title="Unverified shadow share",
+        description="Second look 'shadow_verified': share of a candidate that may be shadow "
+        "without 3D points on it (0 to 1).",
+    )
+    least_bad_diameter_m: PosFloat = Field(
+        HdaConfig.least_bad_diameter_m,
+        title="Least-bad region diameter",
+        description="Second look 'least_bad': the smallest region diameter accepted, m (at "
+        "most vfde_m; the lander's footpads span about 4.6 m).",
+    )
     roughness_measure: Literal["rms", "max"] = Field(
         HdaConfig.roughness_measure,
         title="Roughness measure",
@@ -310,4 +338,5 @@ class HdaSpec(StrictSpec):
         """The HDA pipeline's configuration: every key of this section but the harness's
         (selector, imaging window, latency, budget), under HdaConfig's names."""
         values = {_CONFIG_NAMES.get(k, k): v for k, v in self if k not in _HARNESS_KEYS}
+        values["second_looks"] = tuple(values["second_looks"])
         return HdaConfig(**values)
