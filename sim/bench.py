@@ -16,24 +16,24 @@ from sim.scenario import load_scenario
 DEFAULT_SCENARIO = "scenarios/nominal.yaml"
 
 
-def _spec(args, overrides=()):
-    return load_scenario(args.scenario or DEFAULT_SCENARIO, list(overrides))
+def _spec(scenario: str | None, overrides=()):
+    return load_scenario(scenario or DEFAULT_SCENARIO, list(overrides))
 
 
 def _ok(value: float, target: float) -> str:
     return "ok" if value <= target else "OVER TARGET"
 
 
-def bench_render(args) -> int:
+def bench_render(scenario: str | None = None, repeats: int | None = None) -> int:
     """World build time and frame times at 1024 x 768 and 2592 x 1944."""
     from sim.world.build import build
     from sim.world.camera import Camera
     from sim.world.physics import Physics
 
-    repeats = args.repeats or 5
-    print(f"render bench: {args.scenario or DEFAULT_SCENARIO}, median of {repeats} frames")
+    repeats = repeats or 5
+    print(f"render bench: {scenario or DEFAULT_SCENARIO}, median of {repeats} frames")
     for w, h in ((1024, 768), (2592, 1944)):
-        spec = _spec(args, [f"camera.width_px={w}", f"camera.height_px={h}"])
+        spec = _spec(scenario, [f"camera.width_px={w}", f"camera.height_px={h}"])
         t0 = time.perf_counter()
         built = build(spec)
         build_s = time.perf_counter() - t0
@@ -65,7 +65,7 @@ def bench_render(args) -> int:
     # Cast shadows (sim.world.shadows; part of the world build and of the truth labels) at the
     # scenario's sun and at a low oblique sun, the costly case (the march's length grows
     # as 1 / tan(elevation); a sun along the grid's axes is cheaper). Their accuracy:
-    # python -m sim.world.shadows --validate.
+    # lander shadows --validate.
     light = built.spec.lighting
     cost = []
     for elev, az in ((light.sun_elevation_deg, light.sun_azimuth_deg), (5.0, 37.0)):
@@ -83,24 +83,24 @@ def bench_render(args) -> int:
     return 0
 
 
-def bench_guidance(args) -> int:
+def bench_guidance(scenario: str | None = None, repeats: int | None = None) -> int:
     """Cold and warm solve times and propellant against the convex reference."""
     from guidance.bench import bench_guidance as run
     from guidance.bench import format_report
 
-    print(format_report(run(repeats=args.repeats or 5)))
+    print(format_report(run(repeats=repeats or 5)))
     return 0
 
 
-def bench_hda(args) -> int:
+def bench_hda(scenario: str | None = None, repeats: int | None = None) -> int:
     """Per-stage HDA timings in the form of the paper's Table 1, on rendered frames."""
     from hda.bench import bench_hda as run
     from hda.bench import format_table
     from hda.config import HdaConfig
     from sim.harness.window import render_imaging_window
 
-    n_runs = args.repeats or 100
-    spec = _spec(args)
+    n_runs = repeats or 100
+    spec = _spec(scenario)
     frames, _ = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
     mask_quadtree_ms = None
@@ -134,11 +134,11 @@ def bench_hda(args) -> int:
     return 0
 
 
-def bench_loop(args) -> int:
+def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     """Wall time of one nominal run split into its stages; physics real-time factor."""
     from sim.harness.runner import run_one
 
-    spec = _spec(args)
+    spec = _spec(scenario)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         summary = run_one(spec, 0, Path(tmp))
@@ -157,12 +157,12 @@ def bench_loop(args) -> int:
     return 0
 
 
-def bench_mc(args) -> int:
+def bench_mc(scenario: str | None = None, repeats: int | None = None) -> int:
     """Runs per minute with 1 and 2 local workers and a 2-worker Dask LocalCluster."""
     from sim.campaign.bench import bench_mc as run
 
-    spec = _spec(args, ["camera.width_px=1024", "camera.height_px=768"])
-    n = args.repeats or 4
+    spec = _spec(scenario, ["camera.width_px=1024", "camera.height_px=768"])
+    n = repeats or 4
     d = run(spec, n_runs=n)
     print(f"mc bench: {spec.name}, {n} runs per configuration")
     base = None
@@ -178,12 +178,15 @@ def bench_mc(args) -> int:
     return 0
 
 
-def main(args) -> int:
-    """Dispatch `lander bench WHAT`."""
-    return {
-        "render": bench_render,
-        "guidance": bench_guidance,
-        "hda": bench_hda,
-        "loop": bench_loop,
-        "mc": bench_mc,
-    }[args.what](args)
+BENCHES = {
+    "render": bench_render,
+    "guidance": bench_guidance,
+    "hda": bench_hda,
+    "loop": bench_loop,
+    "mc": bench_mc,
+}  # `lander bench WHAT`: each takes the scenario (None: the default) and the repetitions
+
+
+def run_bench(what: str, scenario: str | None = None, repeats: int | None = None) -> int:
+    """Run the benchmark ``what`` (a key of `BENCHES`); its exit status."""
+    return BENCHES[what](scenario, repeats)

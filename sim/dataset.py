@@ -238,10 +238,6 @@ def generate(
         InputError: bad arguments (`check_arguments`), before anything is written.
     """
     from sim.scenario import load_scenario
-    from sim.world.build import build
-    from sim.world.camera import Camera
-    from sim.world.labels import TruthLabeller
-    from sim.world.physics import Physics
 
     check_arguments(n, scenario, views_per_world, base_seed, size)
     base = load_scenario(scenario, ())
@@ -254,53 +250,64 @@ def generate(
     for wi in range(n_worlds):
         seed = base_seed + wi
         nv = min(views_per_world, n - done)
-        vps = _viewpoints(seed, nv)
         ids = [f"s{seed:06d}_v{k}" for k in range(nv)]
         done += nv
         if all((out / "meta" / f"{i}.json").is_file() for i in ids):
             continue
-        var = _variation(seed)
-        spec = _spec_for(base, seed, var, size=size)
-        built = build(spec)
-        labeller = TruthLabeller.for_scenario(built.terrain, spec)
-        camera = Camera(built.world)
-        try:
-            for img_id, vp in zip(ids, vps, strict=False):
-                vspec = _spec_for(base, seed, var, vp, size)
-                world = dataclasses.replace(built.world, spec=vspec)
-                physics = Physics(world)
-                frame = camera.render(physics.data, 0.0)
-                label = labeller.label(frame, built.world.rock_geom_to_rock)
-                rocks, craters = _project_truth(built.terrain, frame, label)
-                meta = {
-                    "id": img_id,
-                    "split": split_of_seed(seed),
-                    "terrain_seed": seed,
-                    "scenario": str(scenario) if scenario else "<defaults>",
-                    "width_px": int(label.shape[1]),
-                    "height_px": int(label.shape[0]),
-                    "K": frame.K.tolist(),
-                    "R_WC": frame.pose.R_WC.tolist(),
-                    "r_W_m": frame.pose.r_W.tolist(),
-                    "lander_r_W_m": physics.r_W.tolist(),
-                    "q_WB_wxyz": physics.q_WB.tolist(),
-                    **var,
-                    **vp,
-                    "label_ids": {v: k for k, v in L.LABEL_NAMES.items()},
-                    "class_pixels": np.bincount(label.ravel(), minlength=5).tolist(),
-                    "rocks": rocks,
-                    "craters": craters,
-                }
-                _write_png(out / "images" / f"{img_id}.png", frame.rgb[..., ::-1])
-                _write_png(out / "labels" / f"{img_id}.png", label)
-                _atomic_write(out / "meta" / f"{img_id}.json", json.dumps(meta).encode())
-        finally:
-            camera.close()
+        _render_world(out, base, seed, ids, scenario, size)
         log(
             f"world {wi + 1}/{n_worlds} seed {seed} ({split_of_seed(seed)}): {nv} images, "
             f"{time.perf_counter() - t0:.0f} s"
         )
     return write_index(out)
+
+
+def _render_world(out: Path, base, seed: int, ids: list[str], scenario, size) -> None:
+    """Build the world of a terrain seed and write its images, labels and metas, one
+    viewpoint per id."""
+    from sim.world.build import build
+    from sim.world.camera import Camera
+    from sim.world.labels import TruthLabeller
+    from sim.world.physics import Physics
+
+    vps = _viewpoints(seed, len(ids))
+    var = _variation(seed)
+    spec = _spec_for(base, seed, var, size=size)
+    built = build(spec)
+    labeller = TruthLabeller.for_scenario(built.terrain, spec)
+    camera = Camera(built.world)
+    try:
+        for img_id, vp in zip(ids, vps, strict=False):
+            vspec = _spec_for(base, seed, var, vp, size)
+            world = dataclasses.replace(built.world, spec=vspec)
+            physics = Physics(world)
+            frame = camera.render(physics.data, 0.0)
+            label = labeller.label(frame, built.world.rock_geom_to_rock)
+            rocks, craters = _project_truth(built.terrain, frame, label)
+            meta = {
+                "id": img_id,
+                "split": split_of_seed(seed),
+                "terrain_seed": seed,
+                "scenario": str(scenario) if scenario else "<defaults>",
+                "width_px": int(label.shape[1]),
+                "height_px": int(label.shape[0]),
+                "K": frame.K.tolist(),
+                "R_WC": frame.pose.R_WC.tolist(),
+                "r_W_m": frame.pose.r_W.tolist(),
+                "lander_r_W_m": physics.r_W.tolist(),
+                "q_WB_wxyz": physics.q_WB.tolist(),
+                **var,
+                **vp,
+                "label_ids": {v: k for k, v in L.LABEL_NAMES.items()},
+                "class_pixels": np.bincount(label.ravel(), minlength=5).tolist(),
+                "rocks": rocks,
+                "craters": craters,
+            }
+            _write_png(out / "images" / f"{img_id}.png", frame.rgb[..., ::-1])
+            _write_png(out / "labels" / f"{img_id}.png", label)
+            _atomic_write(out / "meta" / f"{img_id}.json", json.dumps(meta).encode())
+    finally:
+        camera.close()
 
 
 def write_index(out_dir) -> dict:

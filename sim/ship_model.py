@@ -27,15 +27,13 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 from hda.network import DEFAULT_MODEL
-from hda.train.train import SAFE_BIASES, set_metadata, site_f_beta
+from hda.train.train import set_metadata, site_f_beta
 
 # The fixed evaluation set of the shipped-model test: EVAL_VIEWS views of each of these
 # terrains (last digit 9: test-split seeds, far from the training seeds, 1000+). 90019 has
@@ -124,9 +122,7 @@ def ship(
 
     Returns the card's blob ({"training": ..., "metrics": ...}).
     """
-    from hda.detectors import ClassicalDetector
-    from hda.network import NetworkDetector
-    from hda.train.evaluate import evaluate, evaluate_detectors, load_items, write_card
+    from hda.train.evaluate import evaluate, write_card
     from hda.train.latency import bench_network
     from hda.train.train import calibrate
 
@@ -150,23 +146,7 @@ def ship(
     log(f"test split: {metrics['images']} images evaluated")
 
     if full_res_data:
-        items = list(load_items(full_res_data, "test"))
-        pol = evaluate_detectors(
-            items,
-            {
-                "resize_1024_long_side": NetworkDetector(model, intra_op_threads=threads),
-                "full_resolution": NetworkDetector(
-                    model, intra_op_threads=threads, full_resolution=True
-                ),
-                "classical_full_res": ClassicalDetector(),
-            },
-        )
-        seeds = sorted({m["terrain_seed"] for _, _, m in items})
-        record["input_policy"] = {
-            "set": f"{len(items)} renders at full resolution of the test terrains {seeds} "
-            "(`lander dataset --size 2592 1944`)",
-            **{k: {kk: v[kk] for kk in POLICY_KEYS if kk in v} for k, v in pol.items()},
-        }
+        record["input_policy"] = input_policy(model, full_res_data, threads)
         log("input policy measured")
 
     floors = write_quality_floors(model, dest, threads, log)
@@ -190,6 +170,33 @@ def ship(
     write_card(dest, model, record, metrics)
     log(f"card written: {dest / 'MODEL_CARD.md'}")
     return {"training": record, "metrics": metrics, "floors": floors}
+
+
+def input_policy(model: Path, full_res_data, threads: int = 1) -> dict:
+    """The input policies measured on the full-resolution test renders of
+    ``full_res_data``: the frame resized to the 1024 px long side (the paper's) against
+    the full frame, with the classical detector beside them."""
+    from hda.detectors import ClassicalDetector
+    from hda.network import NetworkDetector
+    from hda.train.evaluate import evaluate_detectors, load_items
+
+    items = list(load_items(full_res_data, "test"))
+    pol = evaluate_detectors(
+        items,
+        {
+            "resize_1024_long_side": NetworkDetector(model, intra_op_threads=threads),
+            "full_resolution": NetworkDetector(
+                model, intra_op_threads=threads, full_resolution=True
+            ),
+            "classical_full_res": ClassicalDetector(),
+        },
+    )
+    seeds = sorted({m["terrain_seed"] for _, _, m in items})
+    return {
+        "set": f"{len(items)} renders at full resolution of the test terrains {seeds} "
+        "(`lander dataset --size 2592 1944`)",
+        **{k: {kk: v[kk] for kk in POLICY_KEYS if kk in v} for k, v in pol.items()},
+    }
 
 
 def evaluation_set(folder: Path) -> list:
@@ -224,78 +231,3 @@ def write_quality_floors(model: Path, dest: Path, threads: int = 1, log=print) -
     (Path(dest) / "quality_floors.json").write_text(json.dumps(floors, indent=1))
     log(f"quality floors written ({floors['measured_on']})")
     return floors
-
-
-def add_arguments(ap: argparse.ArgumentParser) -> None:
-    """The options of `lander ship-model`."""
-    ap.add_argument("--run", default=None, help="`lander train --card` folder (required)")
-    ap.add_argument("--data", default=None, help="dataset with val and test splits (required)")
-    ap.add_argument(
-        "--floors-only",
-        action="store_true",
-        help="only re-measure the model already in --dest on the fixed evaluation set and "
-        "rewrite its quality_floors.json (after a change to the world's rendering or truth)",
-    )
-    ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
-    ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")
-    ap.add_argument("--notes", default=None, help="markdown notes for the card")
-    ap.add_argument(
-        "--safe-bias",
-        type=float,
-        default=None,
-        help="fix the operating point (a bias of the validation curve) instead of the rule's",
-    )
-    ap.add_argument("--latency", action="store_true", help="time the network (idle machine)")
-    ap.add_argument("--threads", type=int, default=1, help="onnxruntime threads for evaluation")
-
-
-def run(args) -> int:
-    """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
-    from sim.errors import InputError
-
-    if args.floors_only:
-        dest = Path(args.dest) if args.dest else DEFAULT_MODEL.parent
-        if not (dest / DEFAULT_MODEL.name).is_file():
-            raise InputError(str(dest / DEFAULT_MODEL.name), "--dest", "no shipped model here")
-        write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
-        return 0
-    for opt in ("--run", "--data"):
-        if getattr(args, opt[2:]) is None:
-            raise InputError("lander ship-model", opt, "is required (unless --floors-only)")
-    for opt, path, what in (
-        ("--run", Path(args.run) / "model_card.json", "a `lander train --card` record"),
-        ("--run", Path(args.run) / DEFAULT_MODEL.name, "the trained model"),
-        ("--data", Path(args.data) / "splits.json", "a `lander dataset` folder"),
-    ):
-        if not path.is_file():
-            raise InputError(str(path), opt, f"not found ({what})")
-    if args.full_res_data and not (Path(args.full_res_data) / "splits.json").is_file():
-        raise InputError(args.full_res_data, "--full-res-data", "not a `lander dataset` folder")
-    if args.safe_bias is not None and not any(abs(args.safe_bias - b) < 1e-9 for b in SAFE_BIASES):
-        raise InputError(
-            "lander ship-model",
-            "--safe-bias",
-            f"{args.safe_bias} is not on the calibration curve ({SAFE_BIASES[0]} to "
-            f"{SAFE_BIASES[-1]} in steps of {SAFE_BIASES[1] - SAFE_BIASES[0]})",
-        )
-    ship(
-        args.run,
-        args.data,
-        args.dest,
-        args.full_res_data,
-        args.notes,
-        args.latency,
-        args.threads,
-        safe_bias=args.safe_bias,
-    )
-    return 0
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="lander ship-model", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

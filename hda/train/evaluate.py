@@ -1,6 +1,6 @@
 """Quality of a hazard detector on a dataset split (no torch needed).
 
-    python -m hda.train.evaluate --data DIR [--model MODEL.onnx] [--split test] [--card DIR]
+    lander evaluate --data DIR [--model MODEL.onnx] [--split test] [--no-classical]
 
 Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
 - per-class IoU over all pixels of the split (confusion matrix);
@@ -30,9 +30,7 @@ Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -400,7 +398,7 @@ torch {record.get("torch_version", "")} CPU, {record.get("threads")} thread(s):
 onnxruntime vs torch max |diff| {record.get("onnx_max_abs_diff")}.
 
 ## Quality on the test split ({metrics["images"]} images, terrain seeds {metrics["terrain_seeds"]})
-Evaluate: `python -m hda.train.evaluate --data DIR --model {Path(model_path).name}`.
+Evaluate: `lander evaluate --data DIR --model {Path(model_path).name}`.
 Object counts: rocks {rc}; craters {cc}.
 
 | metric | network | classical baseline |
@@ -425,22 +423,3 @@ calls clear is clear in the truth labels.
             md += f"\n## {title}\n{body}\n"
     (card_dir / "MODEL_CARD.md").write_text(md)
     return card_dir / "MODEL_CARD.md"
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m hda.train.evaluate", description=__doc__.splitlines()[0]
-    )
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
-    ap.add_argument("--split", default="test")
-    ap.add_argument("--no-classical", action="store_true")
-    ap.add_argument("--safe-bias", type=float, default=None, help="override the operating point")
-    args = ap.parse_args(argv)
-    res = evaluate(args.data, args.model, args.split, not args.no_classical, args.safe_bias)
-    print(json.dumps({k: v for k, v in res.items()}, indent=1, default=str))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

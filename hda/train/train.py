@@ -1,8 +1,8 @@
 """Train the hazard network on a `lander dataset` folder, export it to ONNX, check it.
 
-    python -m hda.train.train --data DIR --out MODEL.onnx [--minutes M] [--steps N]
+    lander train --data DIR --out MODEL.onnx [--minutes M] [--steps N]
 
-(also `lander train`). CPU training on random crops with class-weighted cross-entropy
+(`sim.cli.train` parses it). CPU training on random crops with class-weighted cross-entropy
 plus a soft Dice term over the hazard classes (hazards are rare), AdamW with a warm-up
 and a cosine decay over the time (or step) budget. After training: export (opset 17,
 dynamic H/W), compare onnxruntime with torch, choose the safe-logit bias on the
@@ -12,10 +12,8 @@ see `choose_safe_bias`), store it in the model's metadata, evaluate on the test 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -597,129 +595,3 @@ def _load_checkpoint(torch, path, model, opt, sampler):
         list(state["losses"]),
         int(state["resumes"]) + 1,
     )
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="lander train", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    return run(args)
-
-
-def add_arguments(ap) -> None:
-    ap.add_argument("--data", required=True, help="dataset folder written by `lander dataset`")
-    ap.add_argument("--out", required=True, help="ONNX model to write")
-    ap.add_argument("--steps", type=int, default=None, help="stop after this many steps")
-    ap.add_argument(
-        "--minutes",
-        type=float,
-        default=None,
-        help="stop after this much training time (default 30 when --steps is absent)",
-    )
-    ap.add_argument("--batch", type=int, default=8, help="images per training step")
-    ap.add_argument(
-        "--crop",
-        type=int,
-        nargs=2,
-        default=(256, 256),
-        metavar=("W", "H"),
-        help="random training crop [px]",
-    )
-    ap.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (cosine decay)")
-    ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--seed", type=int, default=0, help="seed of weights, crops and batches")
-    ap.add_argument(
-        "--init",
-        default=None,
-        help="weights to start from (fine-tune): a state dict (.pt) or an exported model (.onnx)",
-    )
-    ap.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue the run whose checkpoint (<out>.ckpt.pt) is next to --out, with the same options",
-    )
-    ap.add_argument(
-        "--refresh-every",
-        type=int,
-        default=0,
-        help="every N steps add training images rendered since the start (0: never)",
-    )
-    ap.add_argument("--safe-weight", type=float, default=1.0, help="binary safe-vs-hazard term")
-    ap.add_argument("--hazard-weight", type=float, default=3.0, help="hazard pixels in that term")
-    ap.add_argument(
-        "--class-scale",
-        action="append",
-        default=[],
-        metavar="CLASS=FACTOR",
-        help="multiply a class's cross-entropy weight (repeatable), e.g. crater=1.5",
-    )
-    ap.add_argument(
-        "--card",
-        default=None,
-        help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)",
-    )
-    ap.add_argument(
-        "--evaluate",
-        action="store_true",
-        help="only evaluate --out on the test split of --data (no training)",
-    )
-
-
-def run(args) -> int:
-    """`lander train`: exit 0 when done, 2 for bad input (no dataset, no torch, bad model)."""
-    from hda.network import ModelError
-
-    data = Path(args.data)
-    if not (data / "splits.json").is_file():
-        print(
-            f"error: {data}: no splits.json (make one with `lander dataset --out {data} -n N`)",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        class_scale = parse_class_scale(args.class_scale)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    try:
-        if args.evaluate:
-            from hda.train.evaluate import evaluate
-
-            print(json.dumps(evaluate(data, args.out, "test"), indent=1))
-            return 0
-        minutes = args.minutes if (args.minutes or args.steps) else 30.0
-        cmd = "lander train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-        rec = train(
-            data,
-            args.out,
-            args.steps,
-            minutes,
-            args.batch,
-            tuple(args.crop),
-            args.lr,
-            args.width,
-            64,
-            args.threads,
-            args.seed,
-            args.card,
-            cmd,
-            init=args.init,
-            refresh_every=args.refresh_every,
-            safe_w=args.safe_weight,
-            hazard_w=args.hazard_weight,
-            class_scale=class_scale,
-            resume=args.resume,
-        )
-    except TrainingInterrupted as e:
-        print(f"lander train: {e}; continue with the same command and --resume", file=sys.stderr)
-        return 128 + e.signum
-    except (ImportError, ModelError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"trained {rec['steps']} steps in {rec['train_s']:.0f} s -> {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

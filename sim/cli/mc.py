@@ -10,11 +10,11 @@ SIGTERM stopped it (one line saying how to resume: the same command), 1 otherwis
 
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 from pathlib import Path
 
+from sim.cli.common import add_scenario_args, int_at_least
 from sim.errors import InputError
 
 # `sim.campaign.run.MAX_RUNS` and `sim.campaign.worker.DEFAULT_RUN_FN`, repeated so that
@@ -37,32 +37,8 @@ def expand_shorthand(argv: list[str]) -> list[str]:
     return argv
 
 
-def _int_at_least(low: int, high: int | None = None):
-    """An argparse type: an integer >= ``low`` (and <= ``high``), else a one-line usage
-    error (exit 2)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"want an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        if high is not None and value > high:
-            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
-        return value
-
-    return parse
-
-
-def add_parser(sub, scenario_args, func) -> None:
-    """Register `lander mc run` and `lander mc report` on the CLI's subparsers.
-
-    Args:
-        sub: the `lander` subparsers action.
-        scenario_args: adds the ``scenario`` positional and ``--set`` to a parser.
-        func: the command function, called with the parsed arguments (`main`).
-    """
+def add_parser(sub) -> None:
+    """Register `lander mc run` and `lander mc report` on `lander`'s subparsers."""
     mc = sub.add_parser(
         "mc",
         help="Monte Carlo campaigns: `lander mc run SCENARIO`, `lander mc report DIR`",
@@ -82,24 +58,39 @@ def add_parser(sub, scenario_args, func) -> None:
         "DIR/results.parquet and DIR/report.html. One campaign per folder at a time "
         "(DIR/.lock). Ctrl-C or SIGTERM stops it cleanly; the same command resumes.",
     )
-    scenario_args(s)
+    add_scenario_args(s)
+    _add_size_and_executor_options(s)
+    _add_run_options(s)
+    s.set_defaults(func=cmd_mc)
+
+    r = mc_sub.add_parser(
+        "report",
+        help="rewrite a campaign's report.html",
+        description="Rewrite DIR/report.html from the campaign's run records.",
+    )
+    r.add_argument("dir", help="the campaign folder (holds campaign.json)")
+    r.set_defaults(func=cmd_mc)
+
+
+def _add_size_and_executor_options(s) -> None:
+    """How many runs, their seed, and where they fly (local workers or Dask)."""
     s.add_argument(
         "-n",
         "--runs",
-        type=_int_at_least(1, MAX_RUNS),
+        type=int_at_least(1, MAX_RUNS),
         default=20,
         help=f"runs per selector, at most {MAX_RUNS:,}",
     )
     s.add_argument(
         "--seed",
-        type=_int_at_least(0),
+        type=int_at_least(0),
         default=0,
         help="campaign seed: run i is seeded from (seed, i); the scenario's own seed "
         "is not used (default: %(default)s)",
     )
     s.add_argument(
         "--workers",
-        type=_int_at_least(0),
+        type=int_at_least(0),
         default=2,
         help="local worker processes (0: in this process); at most the CPU count",
     )
@@ -110,12 +101,16 @@ def add_parser(sub, scenario_args, func) -> None:
     )
     s.add_argument(
         "--dask-local",
-        type=_int_at_least(1),
+        type=int_at_least(1),
         default=None,
         metavar="K",
         help="start a K-worker dask LocalCluster on loopback, K at most the CPU count "
         "(default: local workers)",
     )
+
+
+def _add_run_options(s) -> None:
+    """What each run flies and keeps, the run function, the folder and the progress bar."""
     s.add_argument(
         "--selectors",
         default=None,
@@ -147,15 +142,6 @@ def add_parser(sub, scenario_args, func) -> None:
         help="campaign folder (default: out/mc-<scenario name, as letters, digits and _.->)",
     )
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
-    s.set_defaults(func=func)
-
-    r = mc_sub.add_parser(
-        "report",
-        help="rewrite a campaign's report.html",
-        description="Rewrite DIR/report.html from the campaign's run records.",
-    )
-    r.add_argument("dir", help="the campaign folder (holds campaign.json)")
-    r.set_defaults(func=func)
 
 
 def resume_command(args, out: Path) -> str:
@@ -181,7 +167,7 @@ def resume_command(args, out: Path) -> str:
     return shlex.join(parts)
 
 
-def main(args) -> int:
+def cmd_mc(args) -> int:
     """Run or resume a campaign (``mc run``), or rewrite its report (``mc report``)."""
     if args.mc_command == "report":
         from sim.campaign.report import write_report

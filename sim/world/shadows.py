@@ -26,15 +26,14 @@ quadrant ahead of it (rows and columns onwards, in the canonical frame), or leav
 grid; each step touches only the bounding box of the nodes still marching. Its length,
 and the cost, grow as relief / tan(e): on the scenarios' 961 x 961 fine grid (about 9 m
 of relief) 0.5 s at 5 deg elevation for an oblique sun, 0.3 s at 8 deg, 0.1 s at 30 deg,
-and less for a sun along the grid's axes (m = 0: no curvature). `python -m sim.world.shadows
---validate` prints the cost and the agreement with a brute-force ray cast, beside the
+and less for a sun along the grid's axes (m = 0: no curvature). `lander shadows --validate`
+(`validate`) prints the cost and the agreement with a brute-force ray cast, beside the
 rotate-sweep-rotate method this replaces (two bilinear warps that flattened features
 a cell or two wide, worst on odd-sized grids).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from dataclasses import dataclass
@@ -464,17 +463,3 @@ def validate(
             cells.append(f"  {100 * (got / want - 1):+6.1f} %")
         log(f"  {shape:<4} {a:4.0f}  " + "".join(cells))
     return rows
-
-
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--validate", action="store_true", help="print the validation table")
-    parser.add_argument("--scenario", default="scenarios/nominal.yaml")
-    parser.add_argument(
-        "--azimuth", type=float, nargs="+", default=[90.0], help="sun azimuths (deg)"
-    )
-    args = parser.parse_args()
-    if args.validate:
-        validate(args.scenario, azimuths_deg=args.azimuth)
-    else:
-        parser.print_help()

@@ -69,3 +69,64 @@ def test_an_empty_mujoco_gl_renders_as_if_unset(tmp_path):
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert (tmp_path / "r" / "rgb.png").is_file()
+
+
+def test_bench_names_are_the_benchmarks_and_reach_them_with_typed_arguments(monkeypatch):
+    from sim import bench
+    from sim.cli.bench import BENCH_NAMES
+
+    assert BENCH_NAMES == tuple(bench.BENCHES)
+    calls = []
+    monkeypatch.setitem(
+        bench.BENCHES, "loop", lambda scenario, repeats: calls.append((scenario, repeats)) or 0
+    )
+    assert main(["bench", "loop", "--scenario", "scenarios/benign.yaml", "--repeats", "3"]) == 0
+    assert calls == [("scenarios/benign.yaml", 3)]
+
+
+def test_shadows_validate_runs_the_validation_and_without_it_prints_help(monkeypatch, capsys):
+    from sim.world import shadows
+
+    calls = []
+    monkeypatch.setattr(
+        shadows, "validate", lambda scenario, azimuths_deg: calls.append((scenario, azimuths_deg))
+    )
+    assert main(["shadows", "--validate", "--azimuth", "90", "37"]) == 0
+    assert calls == [("scenarios/nominal.yaml", [90.0, 37.0])]
+    assert main(["shadows"]) == 0
+    assert capsys.readouterr().out.startswith("usage: lander shadows") and len(calls) == 1
+
+
+def test_evaluate_prints_the_metrics_and_refuses_a_folder_without_a_dataset(tmp_path, capsys):
+    import json
+
+    from tests.hda.test_network import _tiny_dataset
+
+    assert main(["evaluate", "--data", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "splits.json" in err and "\n" not in err
+    _tiny_dataset(tmp_path / "ds")
+    assert (
+        main(["evaluate", "--data", str(tmp_path / "ds"), "--split", "val", "--no-classical"]) == 0
+    )
+    res = json.loads(capsys.readouterr().out)
+    assert res["split"] == "val" and res["images"] == 1 and set(res) >= {"network", "terrain_seeds"}
+    assert "classical" not in res
+
+
+def test_an_interrupted_training_exits_128_plus_the_signal_and_says_resume(
+    tmp_path, monkeypatch, capsys
+):
+    from hda.train import train as training
+    from tests.hda.test_network import _tiny_dataset
+
+    def stopped(*args, **kwargs):
+        assert kwargs["resume"] is True and kwargs["steps"] == 4
+        raise training.TrainingInterrupted(15, 2, tmp_path / "m.ckpt.pt")
+
+    monkeypatch.setattr(training, "train", stopped)
+    _tiny_dataset(tmp_path / "ds")
+    argv = ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "m.onnx")]
+    assert main(argv + ["--steps", "4", "--resume"]) == 143
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "interrupted at step 2" in err and "--resume" in err

@@ -8,7 +8,7 @@ import pytest
 
 from sim.campaign.run import run_campaign
 from sim.cli import build_parser, main
-from sim.mc_cli import expand_shorthand
+from sim.cli.mc import expand_shorthand
 from sim.scenario import load_scenario
 
 BENIGN = "scenarios/benign.yaml"

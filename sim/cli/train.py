@@ -1,0 +1,295 @@
+"""`lander dataset`, `train`, `evaluate` and `ship-model`: the hazard network's commands.
+
+`lander train` and `lander evaluate` keep their own error form: ``error: ...`` on one
+line with exit status 2 for bad input (no dataset, no torch, a bad model or option);
+`lander train` exits 128 + the signal when SIGINT or SIGTERM stopped it (the checkpoint
+written: the same command with ``--resume`` continues).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from sim.cli.common import EXIT_INPUT, EXIT_OK, check_out_dir
+from sim.errors import InputError
+
+
+# --------------------------------------------------------------------------- dataset
+def cmd_dataset(args) -> int:
+    """`lander dataset`: render training images with their truth."""
+    from sim.dataset import check_arguments, generate
+
+    size = tuple(args.size)
+    check_arguments(args.n, args.scenario, args.views_per_world, args.base_seed, size)
+    check_out_dir(args.out)
+    splits = generate(
+        Path(args.out),
+        args.n,
+        args.scenario,
+        args.views_per_world,
+        args.base_seed,
+        size=size,
+    )
+    counts = ", ".join(f"{k} {len(v['images'])}" for k, v in splits.items())
+    print(f"wrote {args.out}: {counts} images")
+    return EXIT_OK
+
+
+def _add_dataset_parser(sub) -> None:
+    s = sub.add_parser("dataset", help="render hazard-network training images with truth")
+    s.add_argument("--out", required=True, help="dataset folder")
+    s.add_argument("-n", type=int, required=True, help="number of images")
+    s.add_argument("--scenario", default=None, help="base scenario (default: embedded defaults)")
+    s.add_argument("--views-per-world", type=int, default=4, help="viewpoints per terrain")
+    s.add_argument("--base-seed", type=int, default=1000, help="first terrain seed")
+    s.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=(1024, 768),
+        metavar=("W", "H"),
+        help="image size (intrinsics scale with it)",
+    )
+    s.set_defaults(func=cmd_dataset)
+
+
+# --------------------------------------------------------------------------- train
+def _input_error(text: str) -> int:
+    print(f"error: {text}", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _no_dataset(data: Path) -> str:
+    return f"{data}: no splits.json (make one with `lander dataset --out {data} -n N`)"
+
+
+def cmd_train(args) -> int:
+    """`lander train`: exit 0 when done, 2 for bad input (no dataset, no torch, bad model)."""
+    from hda.network import ModelError
+    from hda.train.train import TrainingInterrupted, parse_class_scale, train
+
+    data = Path(args.data)
+    if not (data / "splits.json").is_file():
+        return _input_error(_no_dataset(data))
+    try:
+        class_scale = parse_class_scale(args.class_scale)
+    except ValueError as e:
+        return _input_error(str(e))
+    try:
+        if args.evaluate:
+            from hda.train.evaluate import evaluate
+
+            print(json.dumps(evaluate(data, args.out, "test"), indent=1))
+            return EXIT_OK
+        minutes = args.minutes if (args.minutes or args.steps) else 30.0
+        cmd = "lander train " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+        rec = train(
+            data,
+            args.out,
+            steps=args.steps,
+            minutes=minutes,
+            batch=args.batch,
+            crop=tuple(args.crop),
+            lr=args.lr,
+            width=args.width,
+            fpn_ch=64,
+            threads=args.threads,
+            seed=args.seed,
+            card_dir=args.card,
+            command=cmd,
+            init=args.init,
+            refresh_every=args.refresh_every,
+            safe_w=args.safe_weight,
+            hazard_w=args.hazard_weight,
+            class_scale=class_scale,
+            resume=args.resume,
+        )
+    except TrainingInterrupted as e:
+        print(f"lander train: {e}; continue with the same command and --resume", file=sys.stderr)
+        return 128 + e.signum
+    except (ImportError, ModelError, FileNotFoundError) as e:
+        return _input_error(str(e))
+    print(f"trained {rec['steps']} steps in {rec['train_s']:.0f} s -> {args.out}")
+    return EXIT_OK
+
+
+def _add_train_parser(sub) -> None:
+    ap = sub.add_parser("train", help="train the hazard network and export it to ONNX")
+    ap.add_argument("--data", required=True, help="dataset folder written by `lander dataset`")
+    ap.add_argument("--out", required=True, help="ONNX model to write")
+    ap.add_argument("--steps", type=int, default=None, help="stop after this many steps")
+    ap.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        help="stop after this much training time (default 30 when --steps is absent)",
+    )
+    ap.add_argument("--batch", type=int, default=8, help="images per training step")
+    ap.add_argument(
+        "--crop",
+        type=int,
+        nargs=2,
+        default=(256, 256),
+        metavar=("W", "H"),
+        help="random training crop [px]",
+    )
+    ap.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (cosine decay)")
+    ap.add_argument("--width", type=float, default=0.5, help="MobileNetV2 width multiplier")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--seed", type=int, default=0, help="seed of weights, crops and batches")
+    ap.add_argument(
+        "--init",
+        default=None,
+        help="weights to start from (fine-tune): a state dict (.pt) or an exported model (.onnx)",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run whose checkpoint (<out>.ckpt.pt) is next to --out, with the same options",
+    )
+    ap.add_argument(
+        "--refresh-every",
+        type=int,
+        default=0,
+        help="every N steps add training images rendered since the start (0: never)",
+    )
+    ap.add_argument("--safe-weight", type=float, default=1.0, help="binary safe-vs-hazard term")
+    ap.add_argument("--hazard-weight", type=float, default=3.0, help="hazard pixels in that term")
+    ap.add_argument(
+        "--class-scale",
+        action="append",
+        default=[],
+        metavar="CLASS=FACTOR",
+        help="multiply a class's cross-entropy weight (repeatable), e.g. crater=1.5",
+    )
+    ap.add_argument(
+        "--card",
+        default=None,
+        help="folder for MODEL_CARD.md and model_card.json (evaluated on the test split)",
+    )
+    ap.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="only evaluate --out on the test split of --data (no training)",
+    )
+    ap.set_defaults(func=cmd_train)
+
+
+# --------------------------------------------------------------------------- evaluate
+def cmd_evaluate(args) -> int:
+    """`lander evaluate`: a detector's metrics on a dataset split, printed as JSON."""
+    from hda.network import ModelError
+    from hda.train.evaluate import evaluate
+
+    data = Path(args.data)
+    if not (data / "splits.json").is_file():
+        return _input_error(_no_dataset(data))
+    try:
+        res = evaluate(data, args.model, args.split, not args.no_classical, args.safe_bias)
+    except (ModelError, FileNotFoundError) as e:
+        return _input_error(str(e))
+    print(json.dumps(res, indent=1, default=str))
+    return EXIT_OK
+
+
+def _add_evaluate_parser(sub) -> None:
+    ap = sub.add_parser(
+        "evaluate",
+        help="quality of the hazard network (and the classical detector) on a dataset split",
+    )
+    ap.add_argument("--data", required=True, help="dataset folder written by `lander dataset`")
+    ap.add_argument("--model", default=None, help="ONNX model (default: the shipped one)")
+    ap.add_argument(
+        "--split", default="test", choices=("train", "val", "test"), help="the split to evaluate"
+    )
+    ap.add_argument("--no-classical", action="store_true", help="leave out the classical baseline")
+    ap.add_argument("--safe-bias", type=float, default=None, help="override the operating point")
+    ap.set_defaults(func=cmd_evaluate)
+
+
+# --------------------------------------------------------------------------- ship-model
+def _check_ship_inputs(args) -> None:
+    """Refuse bad `lander ship-model` paths and biases before anything is written."""
+    from hda.network import DEFAULT_MODEL
+    from hda.train.train import SAFE_BIASES
+
+    for opt in ("--run", "--data"):
+        if getattr(args, opt[2:]) is None:
+            raise InputError("lander ship-model", opt, "is required (unless --floors-only)")
+    for opt, path, what in (
+        ("--run", Path(args.run) / "model_card.json", "a `lander train --card` record"),
+        ("--run", Path(args.run) / DEFAULT_MODEL.name, "the trained model"),
+        ("--data", Path(args.data) / "splits.json", "a `lander dataset` folder"),
+    ):
+        if not path.is_file():
+            raise InputError(str(path), opt, f"not found ({what})")
+    if args.full_res_data and not (Path(args.full_res_data) / "splits.json").is_file():
+        raise InputError(args.full_res_data, "--full-res-data", "not a `lander dataset` folder")
+    if args.safe_bias is not None and not any(abs(args.safe_bias - b) < 1e-9 for b in SAFE_BIASES):
+        raise InputError(
+            "lander ship-model",
+            "--safe-bias",
+            f"{args.safe_bias} is not on the calibration curve ({SAFE_BIASES[0]} to "
+            f"{SAFE_BIASES[-1]} in steps of {SAFE_BIASES[1] - SAFE_BIASES[0]})",
+        )
+
+
+def cmd_ship_model(args) -> int:
+    """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
+    from hda.network import DEFAULT_MODEL
+    from sim.ship_model import ship, write_quality_floors
+
+    if args.floors_only:
+        dest = Path(args.dest) if args.dest else DEFAULT_MODEL.parent
+        if not (dest / DEFAULT_MODEL.name).is_file():
+            raise InputError(str(dest / DEFAULT_MODEL.name), "--dest", "no shipped model here")
+        write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
+        return EXIT_OK
+    _check_ship_inputs(args)
+    ship(
+        args.run,
+        args.data,
+        args.dest,
+        args.full_res_data,
+        args.notes,
+        args.latency,
+        args.threads,
+        safe_bias=args.safe_bias,
+    )
+    return EXIT_OK
+
+
+def _add_ship_model_parser(sub) -> None:
+    ap = sub.add_parser(
+        "ship-model", help="calibrate, evaluate and ship a trained model with its card"
+    )
+    ap.add_argument("--run", default=None, help="`lander train --card` folder (required)")
+    ap.add_argument("--data", default=None, help="dataset with val and test splits (required)")
+    ap.add_argument(
+        "--floors-only",
+        action="store_true",
+        help="only re-measure the model already in --dest on the fixed evaluation set and "
+        "rewrite its quality_floors.json (after a change to the world's rendering or truth)",
+    )
+    ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
+    ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")
+    ap.add_argument("--notes", default=None, help="markdown notes for the card")
+    ap.add_argument(
+        "--safe-bias",
+        type=float,
+        default=None,
+        help="fix the operating point (a bias of the validation curve) instead of the rule's",
+    )
+    ap.add_argument("--latency", action="store_true", help="time the network (idle machine)")
+    ap.add_argument("--threads", type=int, default=1, help="onnxruntime threads for evaluation")
+    ap.set_defaults(func=cmd_ship_model)
+
+
+def add_parsers(sub) -> None:
+    """Register `dataset`, `train`, `evaluate` and `ship-model` on `lander`'s subparsers."""
+    _add_dataset_parser(sub)
+    _add_train_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_ship_model_parser(sub)
