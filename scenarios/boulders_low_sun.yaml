@@ -4,7 +4,8 @@
 # ILS) under a low sun (15 deg; 10 to 20 deg in campaigns) from the side: long shadows
 # cover much of the frame and break the free ground into pieces, so perfect perception
 # and the network alike must find sites between shadows. A single 1.5 m boulder sits on
-# the ILS: flying there blind fails.
+# the ILS: flying there blind fails. Compare with
+# `lander mc scenarios/boulders_low_sun.yaml -n 30 --selectors ils,oracle,perfect_perception,hda`.
 name: boulders_low_sun
 seed: 1
 terrain:
@@ -26,7 +27,7 @@ camera:
   height_px: 768
 hda:
   selector: hda
-  detector: labels
+  detector: network
 dispersions:
   terrain_seed: per_run
   position_sigma_m: [5.0, 5.0, 5.0]

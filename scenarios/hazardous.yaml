@@ -4,7 +4,8 @@
 # near a fresh crater) and three times the VIPER crater density; beyond it, nominal
 # terrain (k = 0.05). A boulder 1.5 m wide (0.75 m tall) sits on the ILS, so a blind
 # landing there fails. Sun 30 deg, from +y; the default approach, as in nominal.yaml.
-# The oracle (truth) and the HDA (truth labels) must divert to a safe site.
+# The oracle (truth) and the HDA (the hazard network; `perfect_perception` for the truth
+# labels) must divert to a safe site.
 name: hazardous
 seed: 1
 terrain:
@@ -26,7 +27,7 @@ camera:
   height_px: 768
 hda:
   selector: hda
-  detector: labels
+  detector: network
 # Monte Carlo (`lander mc`) draws these per run; a single `lander run` flies the nominal.
 dispersions:
   terrain_seed: per_run

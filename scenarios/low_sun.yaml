@@ -4,7 +4,7 @@
 # from its centre), so shadow is the largest hazard class of the truth labels (seed 1:
 # 12 % of the fine terrain, against 0.2 % under nominal.yaml's 30 deg sun), the case
 # where the paper's shadow class matters most. Approach and selector as in nominal.yaml
-# (the HDA pipeline with truth labels).
+# (the HDA pipeline with the hazard network).
 name: low_sun
 seed: 1
 terrain:
@@ -19,7 +19,7 @@ camera:
   height_px: 768
 hda:
   selector: hda
-  detector: labels
+  detector: network
 # Monte Carlo (`lander mc`) draws these per run; a single `lander run` flies the nominal.
 dispersions:
   terrain_seed: per_run

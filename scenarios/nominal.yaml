@@ -8,8 +8,9 @@
 # Moderate hazards: rock abundance k = 0.05 (Golombek-Rapp), the VIPER crater
 # size-frequency distribution, sun 30 deg above the horizon, from the side (+y) so
 # that shadows fall across the image.
-# Selector: the HDA pipeline with truth labels (perfect perception) and the
-# distance-transform site finder, on 3 frames over the 5 s imaging window; try
+# Selector: the HDA pipeline with the paper's hazard network (hda/models/hazard_mnv2.onnx)
+# and the distance-transform site finder, on 3 frames over the 5 s imaging window; try
+# `--set hda.selector=perfect_perception` (the same pipeline on the truth labels),
 # `--set hda.selector=oracle` or `--set hda.detector=classical`.
 name: nominal
 seed: 1
@@ -27,7 +28,7 @@ camera:
   height_px: 768
 hda:
   selector: hda
-  detector: labels
+  detector: network
   n_frames: 3
   imaging_window_s: 5.0
 # Monte Carlo (`lander mc`) draws these per run; a single `lander run` flies the nominal.

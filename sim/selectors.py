@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import cv2
 import numpy as np
 
+from hda.config import HdaConfig
 from hda.network import ModelError
 from hda.pipeline import HdaPipeline
 from hda.registry import Registry
@@ -180,7 +181,7 @@ class HdaSelector:
 
     def __init__(self, spec: ScenarioSpec):
         h = spec.hda
-        self.config = h.pipeline_config()
+        self.config = self.pipeline_config(spec)
         try:
             self.pipeline = HdaPipeline(self.config)
         except ModelError as e:  # a missing or unusable model file is bad input
@@ -192,6 +193,11 @@ class HdaSelector:
     def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> HdaSelector:
         """The pipeline the scenario configures (the terrain is not flight software's)."""
         return cls(spec)
+
+    @staticmethod
+    def pipeline_config(spec: ScenarioSpec) -> HdaConfig:
+        """The pipeline's configuration: the scenario's ``hda`` section."""
+        return spec.hda.pipeline_config()
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """Run the pipeline; the best-ranked site, or why there is none."""
@@ -205,6 +211,22 @@ class HdaSelector:
             return Selection(None, result.reason or "no site", sites, compute_s, result, image)
         site_W = np.asarray(result.sites[0].centre_W, float)
         return Selection(site_W, None, sites, compute_s, result, image)
+
+
+@SELECTORS.register
+class PerfectPerceptionSelector(HdaSelector):
+    """The HDA pipeline on perfect perception: the frames' truth labels as its hazard map,
+    whatever the scenario's detector (the rest of its ``hda`` section applies). The
+    baseline that separates what perception loses from what site finding loses: in a
+    campaign, ``--selectors ils,oracle,perfect_perception,hda`` flies blind, the truth's
+    best, perfect perception and the scenario's detector side by side."""
+
+    name = "perfect_perception"
+    needs_frames = True
+
+    @staticmethod
+    def pipeline_config(spec: ScenarioSpec) -> HdaConfig:
+        return replace(spec.hda.pipeline_config(), detector="labels")
 
 
 def site_to_dict(s) -> dict:

@@ -24,8 +24,13 @@ import numpy as np
 
 from sim.campaign.stats import wilson_interval
 
-_COLOURS = {"ils": "tab:blue", "oracle": "tab:green", "hda": "tab:orange"}
-_MARKERS = {"ils": "o", "oracle": "s", "hda": "^"}
+_COLOURS = {
+    "ils": "tab:blue",
+    "oracle": "tab:green",
+    "perfect_perception": "tab:purple",
+    "hda": "tab:orange",
+}
+_MARKERS = {"ils": "o", "oracle": "s", "perfect_perception": "D", "hda": "^"}
 _FAILURE_COLOUR = "tab:red"
 # Shown at their own size (100 dpi, one image pixel per CSS pixel): 11 pt fonts and up.
 _DPI = 100

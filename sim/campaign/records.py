@@ -28,7 +28,6 @@ from sim.harness.judge import FailureMode
 from sim.scenario import ScenarioSpec
 
 RECORD_SCHEMA_VERSION = 1
-SELECTORS = ("ils", "oracle", "hda")
 
 
 class ErrorClass(StrEnum):

@@ -32,7 +32,7 @@ from sim.campaign.dispatch import fly_tasks
 from sim.campaign.dispersions import check_dispersion_ranges, sample_run
 from sim.campaign.executors import RunExecutor, executor_for, usable_cpus
 from sim.campaign.progress import Progress, note
-from sim.campaign.records import SELECTORS, ErrorClass, run_name
+from sim.campaign.records import ErrorClass, run_name
 from sim.campaign.report import write_report
 from sim.campaign.rows import write_parquet
 from sim.campaign.signals import CampaignInterrupted, StopSignals, stop_on_signals
@@ -50,6 +50,7 @@ from sim.campaign.store import (
 from sim.campaign.worker import DEFAULT_RUN_FN, keep_or_drop, make_task, resolve_run_fn
 from sim.errors import InputError
 from sim.scenario import ScenarioSpec, check_files, updated
+from sim.selectors import SELECTORS
 
 # Which runs keep their recording (``run_campaign(record=...)``, ``lander mc --record``).
 RECORD_MODES = ("failures", "all", "none")

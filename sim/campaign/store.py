@@ -57,7 +57,6 @@ from sim.atomic import TMP_SUFFIX, atomic_write_json
 from sim.campaign.progress import note
 from sim.campaign.records import (
     RECORD_SCHEMA_VERSION,
-    SELECTORS,
     flown_again,
     is_json_type,
     record_head,
@@ -67,6 +66,7 @@ from sim.campaign.records import (
 from sim.campaign.worker import LEGACY_RUN_FNS
 from sim.errors import InputError
 from sim.scenario import ScenarioSpec
+from sim.selectors import SELECTORS
 
 LOCK_NAME = ".lock"
 INVALID_DIR = ".invalid"

@@ -80,14 +80,17 @@ class HdaSpec(StrictSpec):
         title="Site selector",
         description="A registered selector: 'ils': land blind at the ILS; 'oracle': the "
         "truly safe site nearest the ILS that guidance can reach (from the truth: the upper "
-        "bound); 'hda': the HDA pipeline on the imaging window's frames.",
+        "bound); 'perfect_perception': the HDA pipeline on the frames' truth labels, whatever "
+        "the detector (the perfect-perception baseline); 'hda': the HDA pipeline on the "
+        "imaging window's frames with the detector below.",
     )
     detector: DetectorName = Field(
         HdaConfig.detector,
         title="Hazard detector",
-        description="A registered detector, of the 'hda' selector: 'labels' (the truth label "
-        "image: perfect perception), 'classical' (image processing) or 'network' (the ONNX "
-        "hazard network).",
+        description="A registered detector, of the 'hda' selector: 'network' (the paper's "
+        "hazard network, ONNX: the shipped scenarios fly it), 'labels' (the truth label "
+        "image: the perfect-perception baseline, as the 'perfect_perception' selector) or "
+        "'classical' (image processing).",
     )
     site_finder: SiteFinderName = Field(
         HdaConfig.site_finder,

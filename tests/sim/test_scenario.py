@@ -271,3 +271,20 @@ def test_the_hda_section_reaches_every_pipeline_setting_with_its_defaults():
     assert (config.orb_grid, config.n_orb_features, config.max_roughness_m) == ((4, 3), 3000, 0.2)
     with pytest.raises(InputError, match="hda.plane_fit: Input should be 'tls' or 'paper'"):
         load_scenario(None, ["hda.plane_fit=svd"])
+
+
+def test_shipped_scenarios_fly_the_network_and_perfect_perception_is_a_named_baseline():
+    """The README's main command measures the paper's system, not perfect perception."""
+    from sim.selectors import SELECTORS
+
+    for path in sorted(Path("scenarios").glob("*.yaml")):
+        spec = load_scenario(path)
+        if spec.hda.selector == "hda":
+            assert spec.hda.detector == "network", path
+    nominal = load_scenario("scenarios/nominal.yaml")
+    assert (nominal.hda.selector, nominal.hda.detector) == ("hda", "network")
+    perfect = SELECTORS.lookup("perfect_perception")
+    assert perfect.needs_frames and perfect.pipeline_config(nominal).detector == "labels"
+    assert "perfect-perception baseline" in ScenarioSpec.model_json_schema()["$defs"]["HdaSpec"][
+        "properties"
+    ]["detector"]["description"]
