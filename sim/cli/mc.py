@@ -177,11 +177,11 @@ def cmd_mc(args) -> int:
             raise InputError(str(d), "", "not a campaign folder (no campaign.json)")
         print(f"wrote {write_report(d)}")
         return 0
-    from sim.campaign.records import SELECTORS
     from sim.campaign.run import format_summary, run_campaign
     from sim.campaign.signals import CampaignInterrupted
     from sim.campaign.store import campaign_folder_name
     from sim.scenario import load_scenario
+    from sim.selectors import SELECTORS
 
     selectors = [s.strip() for s in args.selectors.split(",")] if args.selectors else None
     for s in selectors or []:

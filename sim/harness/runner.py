@@ -149,7 +149,7 @@ def _fly_recorded(
     """Wire the loop's blocks and fly, recording into out_dir (None: no recording).
 
     Anything that stops the run before the recording is complete (an error, Ctrl-C,
-    SIGTERM as `sim.cli.Terminated`) drops its partial file. Returns the flight and the
+    SIGTERM as `sim.cli.app.Terminated`) drops its partial file. Returns the flight and the
     wall time of closing the recording."""
     recorder = NullRecorder()
     try:
