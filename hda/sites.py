@@ -6,7 +6,9 @@ min_size_px is a prefilter (the smallest VFDE extent anywhere in the image).
 
 Each finder registers in `SITE_FINDERS` under its name, which `HdaConfig.site_finder`
 (and a scenario's ``hda.site_finder``) selects: 'quadtree' (`QuadtreeFinder`, the
-paper's) and 'distance' (`DistanceTransformFinder`).
+paper's), 'quadtree_regions' (`QuadtreeRegionsFinder`: the paper's leaves merged into
+regions, so that it finds sites on rendered frames) and 'distance'
+(`DistanceTransformFinder`).
 """
 
 from __future__ import annotations
@@ -179,6 +181,48 @@ class DistanceTransformFinder:
             out.append(Candidate((u, v), 2 * rf, "disk", box))
             alive &= np.hypot(us - u, vs - v) > ri + r_min
         return out
+
+
+@SITE_FINDERS.register
+class QuadtreeRegionsFinder(QuadtreeFinder):
+    """The paper's quadtree with its free leaves merged into regions before the VFDE check.
+
+    A single quadtree's free cell must be a whole aligned quadrant: on a 1024 px frame a
+    10 m VFDE (about 52 x 37 px) fits only where a 64 x 48 px quadrant is free, which a
+    rendered frame of lunar terrain almost never offers. Here the leaves of the paper's
+    decomposition that are free, of any size, are merged with their free neighbours (cells
+    that share an edge) into regions, in which the largest inscribed discs (greedy peaks
+    of the distance transform, `DistanceTransformFinder`) spanning min_size_px are the
+    candidates. The leaves keep the paper's idea: hazards are known at the quadtree's
+    resolution (a mixed leaf at the smallest cell size counts as hazard).
+
+    Args:
+        min_cell_px: cells are not split below this side.
+        max_candidates: most candidates returned (largest first).
+    """
+
+    name = "quadtree_regions"
+
+    def __init__(self, min_cell_px: int = 8, max_candidates: int = 60):
+        super().__init__(min_cell_px, 1)
+        self.max_candidates = int(max_candidates)
+
+    @classmethod
+    def from_config(cls, config: HdaConfig) -> QuadtreeRegionsFinder:
+        """The finder with the config's smallest cell and candidate count."""
+        return cls(config.quadtree_min_cell_px, config.max_candidates)
+
+    def find(self, mask, min_size_px, cells_out=None):
+        """Discs of diameter >= min_size_px in the merged free leaves, largest first."""
+        mask = np.asarray(mask, bool)
+        cells = self.decompose(mask)
+        if cells_out is not None:
+            cells_out.extend(cells)
+        free = np.zeros(mask.shape, bool)
+        for x0, y0, cw, ch, ok in cells:
+            if ok:
+                free[y0 : y0 + ch, x0 : x0 + cw] = True
+        return DistanceTransformFinder(self.max_candidates).find(~free, min_size_px)
 
 
 def make_finder(config: HdaConfig) -> SiteFinder:

@@ -96,7 +96,9 @@ class HdaSpec(StrictSpec):
         HdaConfig.site_finder,
         title="Site finder",
         description="A registered site finder: how the 'hda' selector finds hazard-free "
-        "regions in the mask: 'distance' (distance transform) or 'quadtree' (the paper's).",
+        "regions in the mask: 'distance' (distance transform), 'quadtree' (the paper's: a "
+        "whole aligned quadrant must be free) or 'quadtree_regions' (the paper's free "
+        "leaves merged into regions before the VFDE check).",
     )
     imaging_window_s: PosFloat = Field(
         5.0,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hda.sites import DistanceTransformFinder, QuadtreeFinder
+from hda.sites import DistanceTransformFinder, QuadtreeFinder, QuadtreeRegionsFinder
 
 
 def disks_mask(shape=(480, 640), n=25, seed=0):
@@ -112,3 +112,18 @@ def test_distance_transform_finds_larger_sites_than_quadtree():
                     > a.size_px / 2
                 )
     assert larger >= 6
+
+
+def test_quadtree_regions_find_a_free_area_that_no_single_quadrant_holds():
+    """A free disc 60 px across, centred off the quadtree's grid (on a 256 x 192 mask, whose
+    quadrants are 128 x 96, 64 x 48, ...): no free leaf of the paper's quadtree spans
+    40 px, but its free leaves merged into a region hold a 40 px disc, inside the free disc."""
+    h, w = 192, 256
+    vv, uu = np.mgrid[0:h, 0:w]
+    centre = (128.0, 96.0)  # on the corner of four quadrants
+    mask = np.hypot(uu - centre[0], vv - centre[1]) > 30.0  # hazard outside the disc
+    assert QuadtreeFinder(min_cell_px=2).find(mask, 40) == []
+    (best, *_) = QuadtreeRegionsFinder(min_cell_px=2).find(mask, 40)
+    assert best.shape == "disk" and best.size_px >= 40
+    cu, cv = best.centre_px
+    assert np.hypot(cu - centre[0], cv - centre[1]) + best.size_px / 2 <= 30.0 + 1.0
