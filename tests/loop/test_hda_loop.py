@@ -1,5 +1,7 @@
 """The HDA pipeline on rendered frames against the terrain's truth, and in the loop."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -79,17 +81,16 @@ LABELS_TOP_SITE_SAFE_OF_20 = 13  # measured 14
 LABELS_LANDED_OF_10 = 7  # measured 8
 
 
-def _top_site_truly_safe(seed: int, *detectors: str) -> dict[str, bool]:
-    """Per detector: is the pipeline's top site on hazardous.yaml safe in the truth?"""
-    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
+def top_site_truly_safe(
+    seed: int, *detectors: str, scenario: str = "scenarios/hazardous.yaml"
+) -> dict[str, bool]:
+    """Per detector: is the pipeline's top site (the scenario's HDA settings, second looks
+    included) safe in the truth: a VFDE disc within the slope and hazard tolerances?"""
+    spec = load_scenario(scenario, [f"seed={seed}"])
     frames, built = render_imaging_window(spec)
     out = {}
     for detector in detectors:
-        config = HdaConfig(
-            detector=detector,
-            site_finder=spec.hda.site_finder,
-            n_orb_features=spec.hda.sfm_features,
-        )
+        config = replace(spec.hda.pipeline_config(), detector=detector)
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
         out[detector] = c is not None and bool(
@@ -99,12 +100,12 @@ def _top_site_truly_safe(seed: int, *detectors: str) -> dict[str, bool]:
 
 
 def test_labels_top_site_on_hazardous_is_truly_safe():
-    assert _top_site_truly_safe(1, "labels")["labels"]
+    assert top_site_truly_safe(1, "labels")["labels"]
 
 
 @pytest.mark.slow
 def test_labels_top_site_truly_safe_for_most_of_20_seeds():
-    runs = [_top_site_truly_safe(k, "labels", "classical", "network") for k in range(20)]
+    runs = [top_site_truly_safe(k, "labels", "classical", "network") for k in range(20)]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
     print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
     assert n["labels"] >= LABELS_TOP_SITE_SAFE_OF_20
