@@ -92,6 +92,9 @@ def bench_guidance(scenario: str | None = None, repeats: int | None = None) -> i
     return 0
 
 
+_PAPER_ORB_FEATURES = 4000
+
+
 def bench_hda(scenario: str | None = None, repeats: int | None = None) -> int:
     """Per-stage HDA timings in the form of the paper's Table 1, on rendered frames."""
     from hda.bench import bench_hda as run
@@ -105,7 +108,8 @@ def bench_hda(scenario: str | None = None, repeats: int | None = None) -> int:
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
     mask_quadtree_ms = None
     for finder in ("quadtree", "distance"):
-        for n_features in (HdaConfig().n_orb_features, spec.hda.sfm_features):
+        # The paper's scale of features (4000), and what the scenario flies.
+        for n_features in sorted({_PAPER_ORB_FEATURES, spec.hda.sfm_features}):
             cfg = HdaConfig(detector="labels", site_finder=finder, n_orb_features=n_features)
             print(f"-- site finder {finder}, {n_features} ORB features")
             d = run(n_runs=n_runs, frames=frames, config=cfg)
