@@ -65,8 +65,9 @@ class HdaConfig:
             strict configuration. 'shadow_verified': shadow is unknown ground, not proven
             hazard: candidates may hold shadow where the structure from motion has points
             on it and the plane fit says flat and smooth. 'least_bad': as before, with
-            regions down to least_bad_diameter_m instead of the VFDE (less margin for the
-            landing error, still vetted by the plane fit). The result says which one
+            regions down to least_bad_diameter_m instead of the VFDE and
+            no safety margin around the hazards (less margin for the landing error and
+            for outlines, still vetted by the plane fit): better than the un-vetted ILS. The result says which one
             found the sites (`HdaResult.second_look`).
         shadow_min_points: 'shadow_verified': fewest SfM points on a candidate's shadowed
             pixels when shadow covers more than shadow_max_unverified of it.

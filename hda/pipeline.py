@@ -189,7 +189,9 @@ class HdaPipeline:
         t = time.perf_counter()
         shadow = class_map == SHADOW if look is not None else None
         classes = NOT_SAFE if shadow is None else tuple(k for k in NOT_SAFE if k != SHADOW)
-        mask = self.dilate(hazard_mask(class_map, classes), ref)
+        mask = hazard_mask(class_map, classes)
+        if look != "least_bad":  # the last look spends the safety margin too
+            mask = self.dilate(mask, ref)
         timings["mask"] += time.perf_counter() - t
         diag = dict(mask=mask, class_map=class_map, ref_index=ref_index)
         if mask.all():

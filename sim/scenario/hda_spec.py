@@ -194,7 +194,7 @@ class HdaSpec(StrictSpec):
         "hazard class, a whole VFDE) ranks no site: 'shadow_verified' (shadow is unknown "
         "ground, accepted where the structure from motion has points on it and the plane "
         "fit says flat and smooth), 'least_bad' (the same with regions down to "
-        "least_bad_diameter_m). [] = the paper's strict configuration. The summary says "
+        "least_bad_diameter_m and no safety margin: better than the un-vetted ILS). [] = the paper's strict configuration. The summary says "
         "which one found the site (hda.second_look).",
     )
     shadow_min_points: Annotated[int, Field(ge=1, le=1000)] = Field(
