@@ -370,20 +370,26 @@ def format_summary(result: CampaignResult) -> str:
         f"campaign {result.scenario_name}: {result.n_runs} runs per selector, seed {result.seed}"
         f" -> {result.out_dir}"
     ]
-    lines.append(f"{'selector':<10}{'runs':>6}{'success':>9}{'rate':>8}  95% Wilson interval")
+    name_w = max([10, *(len(row["selector"]) + 2 for row in result.table)])
+    lines.append(f"{'selector':<{name_w}}{'runs':>6}{'success':>9}{'rate':>8}  95% Wilson interval")
     for row in result.table:
         rate = f"{100 * row['rate']:.1f}%" if row["rate"] is not None else "-"
         lines.append(
-            f"{row['selector']:<10}{row['n']:>6}{row['successes']:>9}{rate:>8}"
+            f"{row['selector']:<{name_w}}{row['n']:>6}{row['successes']:>9}{rate:>8}"
             f"  [{100 * row['low']:.1f}%, {100 * row['high']:.1f}%]"
         )
     modes = sorted({m for row in result.table for m in row["failure_counts"]})
     if modes:
-        width = max(len(m) for m in modes) + 2
+        width = max(len("failure mode"), *(len(m) for m in modes)) + 2
         lines.append("")
-        lines.append(f"{'failure mode':<{width}}" + "".join(f"{s:>8}" for s in result.selectors))
+        col = [max(8, len(s) + 2) for s in result.selectors]
+        head = "".join(f"{s:>{w}}" for s, w in zip(result.selectors, col, strict=True))
+        lines.append(f"{'failure mode':<{width}}" + head)
         for mode in modes:
-            counts = "".join(f"{row['failure_counts'].get(mode, 0):>8}" for row in result.table)
+            counts = "".join(
+                f"{row['failure_counts'].get(mode, 0):>{w}}"
+                for row, w in zip(result.table, col, strict=True)
+            )
             lines.append(f"{mode:<{width}}{counts}")
     else:
         lines.append("no failures")

@@ -412,3 +412,27 @@ def test_a_dispersion_impossible_at_sampling_writes_nothing(tmp_path):
             bad, 20, 0, tmp_path / "mc", workers=0, run_fn="fake_runs:fast_run", progress=False
         )
     assert not (tmp_path / "mc").exists()
+
+
+def test_summary_table_columns_fit_long_selector_names():
+    from sim.campaign.run import CampaignResult
+
+    row = {"n": 30, "successes": 30, "rate": 1.0, "low": 0.886, "high": 1.0}
+    result = CampaignResult(
+        scenario_name="s",
+        n_runs=30,
+        seed=0,
+        out_dir="out",
+        selectors=("oracle", "perfect_perception"),
+        records=[],
+        table=[
+            {**row, "selector": "oracle", "failure_counts": {}},
+            {**row, "selector": "perfect_perception", "failure_counts": {"timeout": 1}},
+        ],
+    )
+    lines = format_summary(result).splitlines()
+    header, oracle, perfect = lines[1:4]
+    assert header.index("runs") + 4 == oracle.index("30") + 2 == perfect.index("30") + 2
+    modes_head, timeout = lines[-2:]
+    assert modes_head.endswith("perfect_perception") and timeout.endswith("1")
+    assert len(modes_head) == len(timeout)
