@@ -76,8 +76,9 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 # paper), the free regions break up into pieces smaller than the VFDE, and in the seeds
 # where no candidate passes the HDA flies to the ILS. Measured 14 / 20 top sites truly safe
 # (19 on the former truth) and 8 / 10 landings (10 before).
-NETWORK_TOP_SITE_SAFE_OF_20 = 13  # measured 14 (15 on the former truth)
-LABELS_TOP_SITE_SAFE_OF_20 = 13  # measured 14
+# With the second looks (hda.second_looks, 2026-12-15): labels 18 / 20, network 15 / 20.
+NETWORK_TOP_SITE_SAFE_OF_20 = 14  # measured 15 (14 before the second looks)
+LABELS_TOP_SITE_SAFE_OF_20 = 17  # measured 18 (14 before the second looks)
 LABELS_LANDED_OF_10 = 7  # measured 8
 
 
@@ -110,6 +111,22 @@ def test_labels_top_site_truly_safe_for_most_of_20_seeds():
     print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
     assert n["labels"] >= LABELS_TOP_SITE_SAFE_OF_20
     assert n["network"] >= NETWORK_TOP_SITE_SAFE_OF_20
+
+
+# low_sun.yaml (8 deg sun), with the second looks: labels 17 / 20, network 17 / 20.
+LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 16, "network": 16}
+
+
+@pytest.mark.slow
+def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
+    runs = [
+        top_site_truly_safe(k, "labels", "network", scenario="scenarios/low_sun.yaml")
+        for k in range(20)
+    ]
+    n = {d: sum(r[d] for r in runs) for d in runs[0]}
+    print(f"\ntop site truly safe on low_sun.yaml (of 20): {n}")
+    for detector, floor in LOW_SUN_TOP_SITE_SAFE_OF_20.items():
+        assert n[detector] >= floor, detector
 
 
 def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
