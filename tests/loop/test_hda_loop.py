@@ -129,6 +129,18 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
         assert n[detector] >= floor, detector
 
 
+# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 17 / 20.
+PAPER_NETWORK_TOP_SITE_SAFE_OF_20 = 16
+
+
+@pytest.mark.slow
+def test_paper_top_site_truly_safe_for_most_of_20_seeds():
+    runs = [top_site_truly_safe(k, "network", scenario="scenarios/paper.yaml") for k in range(20)]
+    n = sum(r["network"] for r in runs)
+    print(f"\ntop site truly safe on paper.yaml (of 20): network {n}")
+    assert n >= PAPER_NETWORK_TOP_SITE_SAFE_OF_20
+
+
 def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):
     s = fly("scenarios/hazardous.yaml", "hda.detector=labels", out=tmp_path)
     assert s["site"]["flown_to"] == "site" and s["hda"]["sites"]
