@@ -125,7 +125,9 @@ class HdaConfig:
             raise ValueError(f"plane_fit must be tls|paper, got {self.plane_fit!r}")
         unknown = set(self.second_looks) - set(SECOND_LOOKS)
         if unknown:
-            raise ValueError(f"second_looks: unknown {sorted(unknown)} (one of {', '.join(SECOND_LOOKS)})")
+            raise ValueError(
+                f"second_looks: unknown {sorted(unknown)} (one of {', '.join(SECOND_LOOKS)})"
+            )
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:

@@ -285,6 +285,9 @@ def test_shipped_scenarios_fly_the_network_and_perfect_perception_is_a_named_bas
     assert (nominal.hda.selector, nominal.hda.detector) == ("hda", "network")
     perfect = SELECTORS.lookup("perfect_perception")
     assert perfect.needs_frames and perfect.pipeline_config(nominal).detector == "labels"
-    assert "perfect-perception baseline" in ScenarioSpec.model_json_schema()["$defs"]["HdaSpec"][
-        "properties"
-    ]["detector"]["description"]
+    assert (
+        "perfect-perception baseline"
+        in ScenarioSpec.model_json_schema()["$defs"]["HdaSpec"]["properties"]["detector"][
+            "description"
+        ]
+    )
