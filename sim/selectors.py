@@ -70,10 +70,13 @@ class Selector(Protocol):
         name: the name it registers under (a scenario's ``hda.selector``).
         needs_frames: whether it looks at the frames (the camera renders only for those
             that do, or for a recording).
+        needs_labels: whether its frames must carry the truth labels (labelling a frame
+            costs about a third of rendering it; only perfect perception reads them).
     """
 
     name: ClassVar[str]
     needs_frames: ClassVar[bool]
+    needs_labels: bool
 
     @classmethod
     def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> Selector:
@@ -94,6 +97,7 @@ class IlsSelector:
 
     name = "ils"
     needs_frames = False
+    needs_labels = False
 
     @classmethod
     def from_scenario(cls, spec: ScenarioSpec, terrain: Terrain) -> IlsSelector:
@@ -117,6 +121,7 @@ class OracleSelector:
 
     name = "oracle"
     needs_frames = False  # it reads the truth
+    needs_labels = False
 
     def __init__(self, terrain: Terrain, spec: ScenarioSpec):
         self.terrain = terrain
@@ -182,6 +187,7 @@ class HdaSelector:
     def __init__(self, spec: ScenarioSpec):
         h = spec.hda
         self.config = self.pipeline_config(spec)
+        self.needs_labels = self.config.detector == "labels"
         try:
             self.pipeline = HdaPipeline(self.config)
         except ModelError as e:  # a missing or unusable model file is bad input

@@ -161,7 +161,9 @@ def _fly_recorded(
                 spec.sim.record_hz,
             )
             recorder.log_static(built, camera.K, *camera_mount(physics, camera))
-        labeller = TruthLabeller.for_scenario(built.terrain, spec) if camera is not None else None
+        # Truth labels where something reads them: the recording, or perfect perception.
+        labelled = camera is not None and (out_dir is not None or selector.needs_labels)
+        labeller = TruthLabeller.for_scenario(built.terrain, spec) if labelled else None
         task = LandingTask(spec, events=[])
         sensor = CameraSensor(spec, physics, camera, labeller, recorder, task.events)
         link = HdaLink(spec, selector, sensor.window_end_s, recorder, task.events)

@@ -62,6 +62,7 @@ class CentreSelector:
 
     name = "centre"
     needs_frames = False
+    needs_labels = False
 
     def __init__(self, terrain):
         self.terrain = terrain
@@ -139,6 +140,9 @@ def test_every_selector_selects(window, small_terrain, extra_methods, name):
     spec = ScenarioSpec.model_validate({**spec.model_dump(), "hda": {"selector": name}})
     selector = make_selector(spec, terrain)
     assert selector.name == name and isinstance(type(selector).needs_frames, bool)
+    assert isinstance(selector.needs_labels, bool) and (
+        selector.needs_frames or not selector.needs_labels
+    )
     sel = selector.select(window if selector.needs_frames else [], lambda site_W: (True, 1.0))
     assert isinstance(sel, Selection)
     assert (sel.site_W is None) != (sel.reason is None)  # a site, or why there is none

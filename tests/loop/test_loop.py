@@ -152,3 +152,17 @@ def test_oracle_lands_safely_on_hazardous_for_9_of_10_seeds():
     ]
     print(f"oracle on hazardous.yaml: {sum(ok)}/10 landed")
     assert sum(ok) >= 9
+
+
+def test_truth_labels_are_made_only_where_something_reads_them(monkeypatch):
+    """The network flies without truth labels (labelling costs about a third of
+    rendering); perfect perception and recordings get them."""
+    from sim.world.labels import TruthLabeller
+
+    calls = []
+    real = TruthLabeller.label
+    monkeypatch.setattr(TruthLabeller, "label", lambda self, *a: calls.append(1) or real(self, *a))
+    net = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=hda", "hda.detector=network")
+    assert not calls and net["hda"]["frames"]["delivered"] == 3
+    fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=perfect_perception")
+    assert len(calls) == 3
