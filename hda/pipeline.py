@@ -186,22 +186,25 @@ class HdaPipeline:
         Returns (ranked sites, Diagnostics, why none)."""
         c = self.config
         ref = frames[ref_index]
+        # What the looks change: both second looks take shadow for ground to verify;
+        # 'least_bad' also takes smaller regions and spends the safety margin.
+        least_bad = look == "least_bad"
         t = time.perf_counter()
         shadow = class_map == SHADOW if look is not None else None
         classes = NOT_SAFE if shadow is None else tuple(k for k in NOT_SAFE if k != SHADOW)
         mask = hazard_mask(class_map, classes)
-        if look != "least_bad":  # the last look spends the safety margin too
+        if not least_bad:
             mask = self.dilate(mask, ref)
         timings["mask"] += time.perf_counter() - t
         diag = dict(mask=mask, class_map=class_map, ref_index=ref_index)
         if mask.all():
             return (), Diagnostics(**diag), "no hazard-free area in the mask"
-        diameter_m = c.least_bad_diameter_m if look == "least_bad" else c.vfde_m
+        diameter_m = c.least_bad_diameter_m if least_bad else c.vfde_m
 
         t = time.perf_counter()
         cells = []
         min_px = self.min_size_px(ref, mask.shape)
-        if look == "least_bad":
+        if least_bad:
             min_px *= diameter_m / c.vfde_m
         cands = self.finder.find(mask, min_px, cells)[: c.max_candidates]
         timings["site_finding"] += time.perf_counter() - t
