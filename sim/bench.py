@@ -26,6 +26,7 @@ def _ok(value: float, target: float) -> str:
 
 def bench_render(scenario: str | None = None, repeats: int | None = None) -> int:
     """World build time and frame times at 1024 x 768 and 2592 x 1944."""
+    from sim.world import shadows
     from sim.world.build import build
     from sim.world.camera import Camera
     from sim.world.physics import Physics
@@ -44,7 +45,7 @@ def bench_render(scenario: str | None = None, repeats: int | None = None) -> int
         times = {"rgb": [], "rgb+depth+seg": []}
         for _ in range(repeats):
             t0 = time.perf_counter()
-            cam.render(physics.data, 0.0, depth=False, seg=False)
+            cam.render(physics.data, 0.0, truth=False)
             times["rgb"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             cam.render(physics.data, 0.0)
@@ -72,7 +73,8 @@ def bench_render(scenario: str | None = None, repeats: int | None = None) -> int
         runs = []
         for _ in range(3):
             t0 = time.perf_counter()
-            built.terrain.shadow_mask(elev, az)
+            # The shadows module itself: Terrain.shadow_mask keeps its first answer.
+            shadows.shadow_mask(built.terrain.surface_m, built.terrain.fine.posting_m, elev, az)
             runs.append(time.perf_counter() - t0)
         cost.append(statistics.median(runs))
     print(

@@ -11,10 +11,12 @@ way the outcome is an event of the run.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from guidance.types import NavState
+from hda.types import Frame
 from sim.scenario import ScenarioSpec
 from sim.selectors import Selection
 
@@ -49,11 +51,16 @@ class HdaLink:
         self._due_s: float | None = None
         self.wall_s = {"selection_s": 0.0}
 
-    def update(self, t: float, nav: NavState, frames: list, pilot) -> None:
-        """Select when the window has closed; apply the selection when its latency is over."""
+    def update(self, t: float, nav: NavState, frames: Callable[[], list[Frame]], pilot) -> None:
+        """Select when the window has closed; apply the selection when its latency is over.
+
+        ``frames()`` gives the window's frames; it is called once, when the window has
+        closed (the camera may still be rendering until then).
+        """
         if self.selection is None and t >= self._window_end_s - 1e-9:
+            frames_now = frames()
             t0 = time.perf_counter()
-            self.selection = self._selector.select(frames, pilot.reachability(nav))
+            self.selection = self._selector.select(frames_now, pilot.reachability(nav))
             self.wall_s["selection_s"] += time.perf_counter() - t0
             self.latency_s, self.latency_source = selection_latency_s(self._spec, self.selection)
             self._due_s = t + self.latency_s

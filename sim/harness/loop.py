@@ -74,6 +74,7 @@ def fly(
             task.observe(physics, touched, lambda: pilot.touchdown(navigation.estimate(physics)))
         with clock("recording_s"):
             recorder.log_state(physics.time_s, physics, cmd, pilot.controller)
+    camera.finish()  # the last frames' truth, still rendering, reaches the recorder
     return FlightResult(
         touchdown=task.result(physics),
         selection=link.selection,
@@ -82,7 +83,7 @@ def fly(
         latency_s=link.latency_s,
         latency_source=link.latency_source,
         frames_taken=camera.taken,
-        frames_delivered=len(camera.frames),
+        frames_delivered=camera.delivered,
         events=task.events,
         timed_out=task.timed_out,
         timings_s={**camera.wall_s, **link.wall_s, **pilot.wall_s, **clock.totals},

@@ -25,9 +25,8 @@ from sim.harness.sensors import CameraSensor, camera_mount
 from sim.harness.summary import ErrorSummary, summarise
 from sim.harness.task import LandingTask
 from sim.scenario import ScenarioSpec
-from sim.selectors import make_selector
+from sim.selectors import SELECTORS, make_selector
 from sim.world.build import build
-from sim.world.camera import Camera
 from sim.world.labels import TruthLabeller
 from sim.world.model import lander_inertia_kgm2
 from sim.world.physics import Physics
@@ -91,23 +90,25 @@ def run_one(
     """
     wall0 = time.perf_counter()
     truth = truth or {}
-    built = build(spec, run_index, terrain_seed)
-    physics = Physics(
-        built.world,
-        thrust_scale=spec.faults.thrust_scale * truth.get("thrust_scale", 1.0),
-        isp_s=truth.get("isp_s"),
-        mass_offset_kg=truth.get("mass_offset_kg", 0.0),
-    )
-    navigation = Navigation(
-        spec.navigation, spec.faults, built.streams.navigation, -truth.get("mass_offset_kg", 0.0)
-    )
     recording = bool(spec.sim.record and out_dir is not None)
-    selector = make_selector(spec, built.terrain)
-    t0 = time.perf_counter()
-    camera = Camera(built.world) if selector.needs_frames or recording else None
-    renderer_s = time.perf_counter() - t0
-    controller = make_controller(spec)
+    # The camera is made with the world: its heightfield upload runs on its own thread
+    # while the rest of the run is set up.
+    needs_frames = SELECTORS.lookup(spec.hda.selector).needs_frames
+    built = build(spec, run_index, terrain_seed, camera=needs_frames or recording)
+    camera = built.camera
     try:
+        physics = Physics(
+            built.world,
+            thrust_scale=spec.faults.thrust_scale * truth.get("thrust_scale", 1.0),
+            isp_s=truth.get("isp_s"),
+            mass_offset_kg=truth.get("mass_offset_kg", 0.0),
+        )
+        navigation = Navigation(
+            spec.navigation, spec.faults, built.streams.navigation,
+            -truth.get("mass_offset_kg", 0.0),
+        )  # fmt: skip
+        selector = make_selector(spec, built.terrain)
+        controller = make_controller(spec)
         result, recording_s = _fly_recorded(
             spec, run_index, out_dir if recording else None, built, physics, navigation, camera,
             selector, controller,
@@ -121,7 +122,8 @@ def run_one(
     summary.wall_timings_s = {
         "terrain_s": built.terrain_s,
         "world_s": built.world_s,
-        "renderer_s": renderer_s,
+        "renderer_s": built.renderer_s,
+        "renderer_upload_s": camera.busy_s["upload_s"] if camera is not None else 0.0,
         **result.timings_s,
         "recording_close_s": recording_s,
     }
@@ -165,7 +167,9 @@ def _fly_recorded(
         labelled = camera is not None and (out_dir is not None or selector.needs_labels)
         labeller = TruthLabeller.for_scenario(built.terrain, spec) if labelled else None
         task = LandingTask(spec, events=[])
-        sensor = CameraSensor(spec, physics, camera, labeller, recorder, task.events)
+        sensor = CameraSensor(
+            spec, physics, camera, labeller, recorder, task.events, selector.needs_labels
+        )
         link = HdaLink(spec, selector, sensor.window_end_s, recorder, task.events)
         pilot = Pilot(controller, sensor.window_end_s, spec.lander.com_height_m)
         result = fly(spec, physics, navigation, sensor, link, pilot, task, recorder)

@@ -1,15 +1,18 @@
 """The camera as a sensor of the closed loop: the shot schedule, frame drops and labels.
 
-`CameraSensor.sense` is called every control step; when a shot is due it renders the
-frame (from the physics' true state), labels it with the truth, tags it with the pose
-that navigation knows, and keeps it for the HDA. A dropped frame (a fault) is taken but
-never delivered. Without a camera (a blind or oracle selector, no recording) the shots
-are only counted.
+`CameraSensor.sense` is called every control step; when a shot is due it starts the
+frame's rendering (from the physics' true state), tags it with the pose that navigation
+knows, and keeps it for the HDA. The camera renders and labels on its own thread while
+the loop flies on; `CameraSensor.frames` waits for what the HDA reads (the RGB, and the
+labels for a selector that needs them), and each frame goes to the recorder once its
+truth is done. A dropped frame (a fault) is taken but never delivered. Without a camera
+(a blind or oracle selector, no recording) the shots are only counted.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,7 +20,7 @@ from guidance.attitude import quat_to_matrix
 from guidance.types import NavState
 from hda.types import Frame
 from sim.scenario import ScenarioSpec
-from sim.world.camera import Camera, CameraPose, camera_pose
+from sim.world.camera import Camera, CameraPose, Shot, camera_pose
 from sim.world.labels import TruthLabeller
 from sim.world.physics import Physics
 
@@ -43,6 +46,14 @@ def camera_mount(physics: Physics, camera: Camera) -> tuple[np.ndarray, np.ndarr
     return R_WB.T @ pose.R_WC, R_WB.T @ (pose.r_W - physics.r_W)
 
 
+@dataclass(frozen=True)
+class _Taken:
+    """A delivered shot: the render in progress and the pose navigation gave it."""
+
+    shot: Shot
+    nav_pose: CameraPose
+
+
 class CameraSensor:
     """The imaging window's frames, as the HDA receives them.
 
@@ -53,6 +64,8 @@ class CameraSensor:
         labeller: truth labels of each frame (None: no labels).
         recorder: gets every delivered frame.
         events: the run's event log (a dropped frame is an event).
+        hda_labels: whether the HDA's frames carry the truth labels (a selector that
+            reads them); otherwise only the recorder gets them.
     """
 
     def __init__(
@@ -63,16 +76,31 @@ class CameraSensor:
         labeller: TruthLabeller | None,
         recorder,
         events: list[dict],
+        hda_labels: bool = True,
     ):
         self._physics, self._camera, self._labeller = physics, camera, labeller
         self._recorder, self._events = recorder, events
+        self._hda_labels = hda_labels and labeller is not None
         self._shots = frame_times_s(spec)
         self.window_end_s = self._shots[-1]
         self._dropped = set(spec.faults.drop_frames)
         self._mount = camera_mount(physics, camera) if camera is not None else None
-        self.frames: list[Frame] = []
+        # Truth only for the recorder: it renders once the HDA has its frames.
+        self._truth_held = camera is not None and labeller is not None and not self._hda_labels
+        if self._truth_held:
+            camera.hold_truth()
+        self._hda_served = False
+        self._taken: list[_Taken] = []
+        self._logged = 0  # how many delivered frames have gone to the recorder
         self.taken = 0
-        self.wall_s = {"render_s": 0.0, "labels_s": 0.0}
+        # render_s and labels_s run on the camera's thread, beside the loop; camera_wait_s
+        # is the loop's time waiting for it.
+        self.wall_s = {"render_s": 0.0, "labels_s": 0.0, "camera_wait_s": 0.0}
+
+    @property
+    def delivered(self) -> int:
+        """How many frames reached the HDA (taken and not dropped)."""
+        return len(self._taken)
 
     def sense(self, nav: NavState) -> None:
         """Take every shot that is due at the physics' time."""
@@ -83,19 +111,65 @@ class CameraSensor:
             if index in self._dropped:
                 self._events.append({"t_s": t, "event": "frame_dropped", "frame": index})
             elif self._camera is not None:
-                self._deliver(nav, t)
+                self._start(nav, t)
+        if self._hda_served:
+            self._release_truth()
+        if self._logged < len(self._taken):
+            self._log(wait=False)
 
-    def _deliver(self, nav: NavState, t: float) -> None:
+    def frames(self) -> list[Frame]:
+        """The delivered frames, for the HDA (waits for their renders)."""
         t0 = time.perf_counter()
-        # Depth and segmentation (two more render passes) only for the truth labels, which
+        frames = [
+            Frame(
+                k.shot.rgb(),
+                k.shot.K,
+                k.nav_pose.R_WC,
+                k.nav_pose.r_W,
+                k.shot.t_s,
+                k.shot.result() if self._hda_labels else None,
+            )  # fmt: skip
+            for k in self._taken
+        ]
+        self.wall_s["camera_wait_s"] += time.perf_counter() - t0
+        self._hda_served = True  # the held truth renders from the next step, after the HDA
+        return frames
+
+    def finish(self) -> None:
+        """Wait for the frames still rendering and hand them to the recorder."""
+        self._release_truth()
+        self._log(wait=True)
+
+    def _release_truth(self) -> None:
+        if self._truth_held:
+            self._camera.release_truth()
+            self._truth_held = False
+
+    def _start(self, nav: NavState, t: float) -> None:
+        # Depth and segmentation (one more render pass) only for the truth labels, which
         # exist where something reads them (perfect perception, or a recording).
         labelled = self._labeller is not None
-        rendered = self._camera.render(self._physics.data, t, depth=labelled, seg=labelled)
-        t1 = time.perf_counter()
-        rocks = self._physics.world.rock_geom_to_rock
-        label = self._labeller.label(rendered, rocks) if self._labeller else None
-        self.wall_s["render_s"] += t1 - t0
-        self.wall_s["labels_s"] += time.perf_counter() - t1
-        pose = nav_camera_pose(nav, *self._mount)
-        self.frames.append(Frame(rendered.rgb, rendered.K, pose.R_WC, pose.r_W, t, label))
-        self._recorder.log_frame(t, rendered, label, pose)
+        shot = self._camera.shoot(
+            self._physics.data, t, truth=labelled, then=self._label if labelled else None
+        )
+        self._taken.append(_Taken(shot, nav_camera_pose(nav, *self._mount)))
+
+    def _label(self, rendered) -> np.ndarray:
+        """Truth labels of a finished frame (runs on the camera's thread)."""
+        t0 = time.perf_counter()
+        label = self._labeller.label(rendered, self._physics.world.rock_geom_to_rock)
+        self.wall_s["labels_s"] += time.perf_counter() - t0
+        return label
+
+    def _log(self, wait: bool) -> None:
+        """Record the delivered frames, in order, that are done (all of them with wait)."""
+        t0 = time.perf_counter()
+        while self._logged < len(self._taken):
+            k = self._taken[self._logged]
+            if not (wait or k.shot.done()):
+                break
+            self._recorder.log_frame(k.shot.t_s, k.shot.frame(), k.shot.result(), k.nav_pose)
+            self._logged += 1
+        if wait:
+            self.wall_s["camera_wait_s"] += time.perf_counter() - t0
+        self.wall_s["render_s"] = self._camera.busy_s["render_s"] if self._camera else 0.0

@@ -2,10 +2,20 @@
 
 MuJoCo cameras look along their -z with y up; OpenCV (and rerun's RDF pinhole) look
 along +z with y down. `R_WC_from_mujoco` is the one place that converts.
+
+`Camera` renders on a thread of its own, which owns the GL context: MuJoCo's render
+calls release the GIL, so a frame renders while the loop flies on (`Camera.shoot`),
+and the heightfield upload, most of the renderer's creation, overlaps the run's set-up.
 """
 
 from __future__ import annotations
 
+import itertools
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import mujoco  # MUJOCO_GL is set before this, by importing the `sim` package
@@ -69,40 +79,265 @@ class RenderedFrame:
     t_s: float
 
 
+_NO_DEPTH = np.zeros((0, 0), np.float32)
+_NO_SEG = np.zeros((0, 0), np.int32)
+_MAX_GEOM = 10000  # mujoco.Renderer's default
+
+
+@dataclass(frozen=True)
+class Shot:
+    """A frame being rendered: its pose and time now, its pixels when the thread is done.
+
+    ``then`` (given to `Camera.shoot`) ran on the render thread on the finished frame;
+    `result` is what it returned.
+    """
+
+    pose: CameraPose
+    K: np.ndarray
+    t_s: float
+    _rgb: Future
+    _truth: Future | None
+    _then: Future | None
+
+    def rgb(self) -> np.ndarray:
+        """The (H, W, 3) uint8 image (waits for the RGB pass)."""
+        return self._rgb.result()
+
+    def frame(self) -> RenderedFrame:
+        """The frame with its truth passes, if any were asked for (waits for them)."""
+        depth_m, seg_geom = (
+            self._truth.result() if self._truth is not None else (_NO_DEPTH, _NO_SEG)
+        )
+        return RenderedFrame(self.rgb(), depth_m, seg_geom, self.pose, self.K, self.t_s)
+
+    def done(self) -> bool:
+        """Whether every pass (and ``then``) has finished."""
+        return all(f is None or f.done() for f in (self._rgb, self._truth, self._then))
+
+    def result(self):
+        """What ``then`` returned (None without one); waits for it."""
+        return self._then.result() if self._then is not None else None
+
+
 class Camera:
-    """Off-screen renderer of the lander's camera (one GL context, reused)."""
+    """Off-screen renderer of the lander's camera: one GL context on one render thread.
+
+    Each shot is two passes at most: RGB (the lit scene, shadows baked into the
+    texture) and, for the truth, one segmentation pass whose depth buffer is the depth
+    image (mujoco.Renderer draws the same flat-colour scene twice for the two).
+    """
 
     def __init__(self, world: World):
         self.world = world
         cam = world.spec.camera
         self.width_px, self.height_px = cam.width_px, cam.height_px
         self.K = intrinsics(world)
-        self._renderer = mujoco.Renderer(world.model, self.height_px, self.width_px)
+        self._option = mujoco.MjvOption()
+        self._mjv_camera = mujoco.MjvCamera()
+        self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._mjv_camera.fixedcamid = world.camera_id
+        self._rect = mujoco.MjrRect(0, 0, self.width_px, self.height_px)
+        self._gl_context = self._mjr_context = None
+        self.busy_s = {"upload_s": 0.0, "render_s": 0.0}  # the render thread's wall time
+        self._thread = _RenderThread()
+        try:
+            self._thread.submit(_FIRST, self._make_context).result()
+        except BaseException:
+            self._thread.stop()
+            raise
+        # Most of the creation is this upload; it releases the GIL, so it runs while the
+        # caller goes on, and every render queues behind it.
+        self._thread.submit(_FIRST, self._upload_heightfields)
 
-    def render(
-        self, data: mujoco.MjData, t_s: float, depth: bool = True, seg: bool = True
-    ) -> RenderedFrame:
-        """Render RGB (with shadows), and optionally depth and segmentation."""
-        r = self._renderer
-        r.update_scene(data, camera=self.world.camera_id)
-        rgb = r.render().copy()
-        depth_m = np.zeros((0, 0), np.float32)
-        seg_geom = np.zeros((0, 0), np.int32)
-        if depth:
-            r.enable_depth_rendering()
-            r.update_scene(data, camera=self.world.camera_id)
-            depth_m = r.render().copy()
-            r.disable_depth_rendering()
-        if seg:
-            r.enable_segmentation_rendering()
-            r.update_scene(data, camera=self.world.camera_id)
-            s = r.render()
-            r.disable_segmentation_rendering()
-            # Keep geom ids only; other object types (none expected) become -1.
-            seg_geom = np.where(s[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), s[..., 0], -1)
-            seg_geom = seg_geom.astype(np.int32)
-        return RenderedFrame(rgb, depth_m, seg_geom, camera_pose(self.world, data), self.K, t_s)
+    def shoot(
+        self, data: mujoco.MjData, t_s: float, truth: bool = True, then: Callable | None = None
+    ) -> Shot:
+        """Start rendering the current state of ``data``; return at once.
+
+        The scene is taken from ``data`` now, so the caller may step on. ``truth`` adds
+        the depth and segmentation pass; ``then(frame)`` runs on the render thread
+        after it (e.g. the truth labels), its result in `Shot.result`.
+        """
+        scene = mujoco.MjvScene(self.world.model, maxgeom=_MAX_GEOM)
+        mujoco.mjv_updateScene(
+            self.world.model, data, self._option, None, self._mjv_camera,
+            mujoco.mjtCatBit.mjCAT_ALL.value, scene,
+        )  # fmt: skip
+        pose = camera_pose(self.world, data)
+        # Every RGB pass goes before any truth pass: the HDA waits for the pixels only.
+        rgb = self._thread.submit(_FIRST, self._render_rgb, scene)
+        passes = self._thread.submit(_AFTER, self._render_truth, scene) if truth else None
+        shot = Shot(pose, self.K, t_s, rgb, passes, None)
+        if then is not None:
+            # Jobs of one priority run in order, so the frame is complete when it runs.
+            done = self._thread.submit(_AFTER, lambda: then(shot.frame()))
+            shot = Shot(pose, self.K, t_s, rgb, passes, done)
+        return shot
+
+    def render(self, data: mujoco.MjData, t_s: float, truth: bool = True) -> RenderedFrame:
+        """Render RGB and, with ``truth``, depth and segmentation; wait for them."""
+        return self.shoot(data, t_s, truth).frame()
+
+    def hold_truth(self) -> None:
+        """Keep the truth passes (and their ``then``) queued until `release_truth`:
+        while the HDA runs, the render thread would only slow it down."""
+        self._thread.hold(_AFTER)
+
+    def release_truth(self) -> None:
+        """Let the held truth passes run."""
+        self._thread.release(_AFTER)
+
+    def upload_textures(self) -> None:
+        """Upload the model's textures again (after painting them), before any frame."""
+        self._thread.submit(_FIRST, self._upload_textures)
 
     def close(self) -> None:
-        """Free the GL context."""
-        self._renderer.close()
+        """Finish what is queued and free the GL context."""
+        try:
+            self.release_truth()
+            self._thread.submit(_LAST, self._free).result()
+        finally:
+            self._thread.stop()
+
+    # --- on the render thread ---------------------------------------------------------
+
+    def _make_context(self) -> None:
+        model = self.world.model
+        self._gl_context = mujoco.GLContext(self.width_px, self.height_px)
+        self._gl_context.make_current()
+        # MjrContext holds the GIL while it uploads: create it with every heightfield
+        # cut to 2 x 2 (the caller waits, so nothing else reads the model meanwhile)
+        # and upload the real ones after, in `_upload_heightfields`, which releases it.
+        nrow, ncol = model.hfield_nrow.copy(), model.hfield_ncol.copy()
+        model.hfield_nrow[:], model.hfield_ncol[:] = 2, 2
+        try:
+            self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        finally:
+            model.hfield_nrow[:], model.hfield_ncol[:] = nrow, ncol
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+
+    def _upload_heightfields(self) -> None:
+        t0 = time.perf_counter()
+        for hid in range(self.world.model.nhfield):
+            mujoco.mjr_uploadHField(self.world.model, self._mjr_context, hid)
+        self.busy_s["upload_s"] += time.perf_counter() - t0
+
+    def _upload_textures(self) -> None:
+        for tid in range(self.world.model.ntex):
+            mujoco.mjr_uploadTexture(self.world.model, self._mjr_context, tid)
+
+    def _render_rgb(self, scene: mujoco.MjvScene) -> np.ndarray:
+        t0 = time.perf_counter()
+        mujoco.mjr_render(self._rect, scene, self._mjr_context)
+        rgb = np.empty((self.height_px, self.width_px, 3), np.uint8)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._mjr_context)
+        self.busy_s["render_s"] += time.perf_counter() - t0
+        return np.flipud(rgb).copy()  # GL rows run bottom-up
+
+    def _render_truth(self, scene: mujoco.MjvScene) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (m) and geom ids from one flat-colour pass (segment ids as colours)."""
+        t0 = time.perf_counter()
+        flags = scene.flags.copy()
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mujoco.mjr_render(self._rect, scene, self._mjr_context)
+        finally:
+            scene.flags[:] = flags
+        ids = np.empty((self.height_px, self.width_px, 3), np.uint8)
+        z = np.empty((self.height_px, self.width_px), np.float32)
+        mujoco.mjr_readPixels(ids, z, self._rect, self._mjr_context)
+        depth_m, seg = (
+            np.flipud(self._metric_depth(z)).copy(),
+            np.flipud(_geom_ids(ids, scene)).copy(),
+        )
+        self.busy_s["render_s"] += time.perf_counter() - t0
+        return depth_m, seg
+
+    def _metric_depth(self, z: np.ndarray) -> np.ndarray:
+        """Planar depth (m) from the reversed-Z depth buffer, as mujoco.Renderer does."""
+        model = self.world.model
+        extent = model.stat.extent
+        zfar = np.float32(model.vis.map.zfar * extent)
+        znear = np.float32(model.vis.map.znear * extent)
+        c_coef = -(zfar + znear) / (zfar - znear)
+        d_coef = -(np.float32(2) * zfar * znear) / (zfar - znear)
+        c_coef = np.float32(-0.5) * c_coef - np.float32(0.5)
+        d_coef = np.float32(-0.5) * d_coef
+        return (d_coef / (z.astype(np.float64) + c_coef)).astype(np.float32)
+
+    def _free(self) -> None:
+        if self._mjr_context is not None:
+            self._mjr_context.free()
+        if self._gl_context is not None:
+            self._gl_context.free()
+        self._gl_context = self._mjr_context = None
+
+
+_FIRST, _AFTER, _LAST = 0, 1, 2  # render-thread priorities
+
+
+class _RenderThread:
+    """One worker thread running jobs by priority, in submission order within one;
+    the jobs of a held priority wait until it is released."""
+
+    def __init__(self):
+        self._jobs: queue.PriorityQueue = queue.PriorityQueue()
+        self._order = itertools.count()
+        self._lock = threading.Lock()
+        self._held: set[int] = set()
+        self._parked: list[tuple] = []
+        self._thread = threading.Thread(target=self._serve, name="camera-gl", daemon=True)
+        self._thread.start()
+
+    def hold(self, priority: int) -> None:
+        """Park the jobs of ``priority`` from now on."""
+        with self._lock:
+            self._held.add(priority)
+
+    def release(self, priority: int) -> None:
+        """Queue the parked jobs of ``priority`` again, and run its jobs from now on."""
+        with self._lock:
+            self._held.discard(priority)
+            back = [j for j in self._parked if j[0] == priority]
+            self._parked = [j for j in self._parked if j[0] != priority]
+        for job in back:
+            self._jobs.put(job)
+
+    def submit(self, priority: int, fn: Callable, *args) -> Future:
+        """Queue ``fn(*args)``; its future."""
+        future: Future = Future()
+        self._jobs.put((priority, next(self._order), future, fn, args))
+        return future
+
+    def stop(self) -> None:
+        """Run what is queued, then end the thread."""
+        self._jobs.put((_LAST + 1, next(self._order), None, None, ()))
+        self._thread.join()
+
+    def _serve(self) -> None:
+        while True:
+            job = self._jobs.get()
+            _, _, future, fn, args = job
+            if future is None:
+                return
+            with self._lock:
+                if job[0] in self._held:
+                    self._parked.append(job)
+                    continue
+            try:
+                future.set_result(fn(*args))
+            except BaseException as exc:  # handed to whoever waits on the future
+                future.set_exception(exc)
+
+
+def _geom_ids(ids_rgb: np.ndarray, scene: mujoco.MjvScene) -> np.ndarray:
+    """Geom id per pixel (-1: background or another object type) from segment colours."""
+    seg = ids_rgb.astype(np.int64)
+    segid = seg[..., 0] + seg[..., 1] * 256 + seg[..., 2] * 65536  # 0: background
+    lut = np.full(scene.ngeom + 1, -1, np.int32)
+    for g in scene.geoms[: scene.ngeom]:
+        if g.segid != -1 and g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM):
+            lut[g.segid + 1] = g.objid
+    return lut[segid]

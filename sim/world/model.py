@@ -185,13 +185,21 @@ def sun_direction_W(spec: ScenarioSpec) -> np.ndarray:
 
 
 def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Generator) -> World:
-    """Compile the MuJoCo world for a scenario over a built terrain.
+    """Compile the MuJoCo world for a scenario over a built terrain, textures painted.
 
     Args:
         spec: the scenario.
         terrain: the terrain (see `sim.world.terrain.build_terrain`).
         texture_rng: generator for the regolith albedo texture (a terrain-derived stream).
     """
+    world = compile_world(spec, terrain)
+    paint_world(world, texture_rng)
+    return world
+
+
+def compile_world(spec: ScenarioSpec, terrain: Terrain) -> World:
+    """The compiled world with its heightfields filled, textures not yet painted
+    (`paint_world`): enough for physics and for a renderer to start uploading."""
     t0 = time.perf_counter()
     fine = _hfield_placement(terrain.fine)
     coarse = _hfield_placement(_sunk_coarse(terrain))
@@ -206,18 +214,28 @@ def build_world(spec: ScenarioSpec, terrain: Terrain, texture_rng: np.random.Gen
         hid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, name)
         adr = model.hfield_adr[hid]
         model.hfield_data[adr : adr + data.size] = data.ravel()
+    world = _named_world(model, spec, terrain, geometry, rock_index)
+    world.flight_model = _flight_model(spec, lander_xml)
+    world.build_s = {"xml_s": t1 - t0, "compile_s": t2 - t1, "fill_s": time.perf_counter() - t2}
+    return world
+
+
+def paint_world(world: World, texture_rng: np.random.Generator) -> None:
+    """Paint the regolith textures of a compiled world (a renderer made before this
+    must upload them again: `sim.world.camera.Camera.upload_textures`)."""
+    t0 = time.perf_counter()
+    spec, model = world.spec, world.model
     # Cast shadows are baked into the fine texture from the truth shadow mask: the sun
     # does not move during a run, the label image uses the same mask, and MuJoCo's
     # shadow pass would draw the whole heightfield a second time every frame.
     shadow = None
     if spec.lighting.shadows:
-        shadow = terrain.shadow_mask(spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg)
+        shadow = world.terrain.shadow_mask(
+            spec.lighting.sun_elevation_deg, spec.lighting.sun_azimuth_deg
+        )
     _write_texture(model, "regolith_fine", texture_rng, fine=True, shadow=shadow)
     _write_texture(model, "regolith_coarse", texture_rng, fine=False)
-    world = _named_world(model, spec, terrain, geometry, rock_index)
-    world.flight_model = _flight_model(spec, lander_xml)
-    world.build_s = {"xml_s": t1 - t0, "compile_s": t2 - t1, "fill_s": time.perf_counter() - t2}
-    return world
+    world.build_s["paint_s"] = time.perf_counter() - t0
 
 
 def _sunk_coarse(terrain: Terrain) -> Grid:

@@ -220,10 +220,19 @@ class Terrain:
         Args:
             sun_elevation_deg: sun elevation above the horizon.
             sun_azimuth_deg: in W, from +x towards +y; the direction towards the sun.
+
+        Returns a read-only array, computed once per sun: the texture and the truth
+        labels of a run both read it.
         """
-        return shadows.shadow_mask(
-            self.surface_m, self.fine.posting_m, sun_elevation_deg, sun_azimuth_deg
-        )
+        key = (float(sun_elevation_deg), float(sun_azimuth_deg))
+        cache = self.__dict__.setdefault("_shadow_masks", {})
+        if key not in cache:
+            mask = shadows.shadow_mask(
+                self.surface_m, self.fine.posting_m, sun_elevation_deg, sun_azimuth_deg
+            )
+            mask.setflags(write=False)
+            cache[key] = mask
+        return cache[key]
 
 
 # --------------------------------------------------------------------------- assembly

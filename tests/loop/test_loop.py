@@ -191,23 +191,22 @@ def test_oracle_lands_safely_on_hazardous_for_9_of_10_seeds():
 
 def test_truth_labels_are_made_only_where_something_reads_them(monkeypatch):
     """The network flies without truth labels (labelling costs about a third of
-    rendering) and without the depth and segmentation passes they need; perfect
-    perception and recordings get all three."""
+    rendering) and without the depth and segmentation pass they need; perfect
+    perception and recordings get both."""
     from sim.world.camera import Camera
     from sim.world.labels import TruthLabeller
 
     calls, passes = [], []
-    real, render = TruthLabeller.label, Camera.render
+    real, rgb, truth = TruthLabeller.label, Camera._render_rgb, Camera._render_truth
     monkeypatch.setattr(TruthLabeller, "label", lambda self, *a: calls.append(1) or real(self, *a))
-
-    def spy(self, data, t_s, depth=True, seg=True):
-        passes.append((depth, seg))
-        return render(self, data, t_s, depth=depth, seg=seg)
-
-    monkeypatch.setattr(Camera, "render", spy)
+    monkeypatch.setattr(Camera, "_render_rgb", lambda self, s: passes.append("rgb") or rgb(self, s))
+    monkeypatch.setattr(
+        Camera, "_render_truth", lambda self, s: passes.append("truth") or truth(self, s)
+    )
     net = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=hda", "hda.detector=network")
     assert not calls and net["hda"]["frames"]["delivered"] == 3
-    assert passes == [(False, False)] * 3
+    assert passes == ["rgb"] * 3
     passes.clear()
     fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=perfect_perception")
-    assert len(calls) == 3 and passes == [(True, True)] * 3
+    # Every RGB pass runs before any truth pass: the HDA waits for the pixels only.
+    assert len(calls) == 3 and passes == ["rgb"] * 3 + ["truth"] * 3

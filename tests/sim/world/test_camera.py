@@ -1,5 +1,6 @@
 """The camera model against the renderer, and the label image against the truth."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -121,7 +122,7 @@ def test_same_seed_gives_identical_terrain_and_image_different_seed_differs():
         )
         built = build(spec)
         cam = Camera(built.world)
-        img = cam.render(Physics(built.world).data, 0.0, depth=False, seg=False).rgb
+        img = cam.render(Physics(built.world).data, 0.0, truth=False).rgb
         cam.close()
         return built.terrain, img
 
@@ -132,3 +133,69 @@ def test_same_seed_gives_identical_terrain_and_image_different_seed_differs():
     assert a.tobytes() == b.tobytes()
     assert not np.array_equal(t1.fine.z_m, t3.fine.z_m)
     assert a.tobytes() != c.tobytes()
+
+
+def _renderer_passes(built, data):
+    """RGB, depth and geom ids from mujoco.Renderer's own three passes (the reference)."""
+    cam = built.world.spec.camera
+    r = mujoco.Renderer(built.world.model, cam.height_px, cam.width_px)
+    try:
+        r.update_scene(data, camera=built.world.camera_id)
+        rgb = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(data, camera=built.world.camera_id)
+        depth = r.render().copy()
+        r.disable_depth_rendering()
+        r.enable_segmentation_rendering()
+        r.update_scene(data, camera=built.world.camera_id)
+        s = r.render()
+    finally:
+        r.close()
+    return rgb, depth, np.where(s[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), s[..., 0], -1)
+
+
+def test_camera_thread_gives_mujoco_renderers_pixels_from_one_truth_pass():
+    """The render thread's heightfields uploaded after the context, its textures after
+    painting (build(camera=True)), and depth and ids read from one segmentation pass:
+    bit for bit what mujoco.Renderer gives with three passes on a plain build."""
+    spec = small_spec("camera.width_px=320", "camera.height_px=240")
+    ref_built = build(spec)
+    rgb, depth, seg = _renderer_passes(ref_built, Physics(ref_built.world).data)
+    built = build(spec, camera=True)
+    try:
+        frame = built.camera.render(Physics(built.world).data, 0.0)
+    finally:
+        built.camera.close()
+    assert rgb.std() > 5 and (seg >= 0).mean() > 0.5  # a textured scene, mostly terrain
+    np.testing.assert_array_equal(frame.rgb, rgb)
+    np.testing.assert_array_equal(frame.depth_m, depth)
+    np.testing.assert_array_equal(frame.seg_geom, seg)
+
+
+def test_camera_shoots_while_the_caller_steps_on_and_holds_truth_until_released():
+    """A shot keeps the state it was taken at; held truth passes wait for release; an
+    error on the render thread reaches whoever waits for its result."""
+    spec = small_spec("camera.width_px=320", "camera.height_px=240")
+    built = build(spec)
+    physics = Physics(built.world)
+    cam = Camera(built.world)
+    try:
+        still = cam.render(physics.data, 0.0)
+        cam.hold_truth()
+        shot = cam.shoot(physics.data, 0.0, truth=True, then=lambda f: f.depth_m.mean())
+        for _ in range(200):  # the lander moves on; the shot must not see it
+            physics.data.qvel[:3] = [5.0, 0.0, -30.0]
+            mujoco.mj_step(built.world.model, physics.data)
+        np.testing.assert_array_equal(shot.rgb(), still.rgb)
+        assert not np.array_equal(cam.render(physics.data, 2.0, truth=False).rgb, still.rgb)
+        assert not shot.done()  # the truth pass is held
+        cam.release_truth()
+        assert shot.result() == pytest.approx(float(still.depth_m.mean()))
+        np.testing.assert_array_equal(shot.frame().seg_geom, still.seg_geom)
+        failing = cam.shoot(physics.data, 2.0, truth=False, then=lambda f: 1 / 0)
+        with pytest.raises(ZeroDivisionError):
+            failing.result()
+        cam.hold_truth()
+        cam.shoot(physics.data, 2.0, truth=True)  # still held at close: close runs it
+    finally:
+        cam.close()

@@ -27,6 +27,6 @@ def test_world_from_an_imported_dem(tmp_path):
     assert abs(dz - (z[400, 420] - z[400, 400])) < 0.1
     assert len(t.rocks) > 100  # procedural rocks added on the DEM
     cam = Camera(built.world)
-    frame = cam.render(Physics(built.world).data, 0.0, seg=False)
+    frame = cam.render(Physics(built.world).data, 0.0)
     cam.close()
     assert frame.rgb.std() > 5 and np.isfinite(frame.depth_m).all()
