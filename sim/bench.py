@@ -41,6 +41,7 @@ def bench_render(scenario: str | None = None, repeats: int | None = None) -> int
         physics = Physics(built.world)
         t0 = time.perf_counter()
         cam = Camera(built.world)
+        cam.wait_ready()  # the heightfield upload runs on the camera's thread
         renderer_s = time.perf_counter() - t0
         times = {"rgb": [], "rgb+depth+seg": []}
         for _ in range(repeats):
@@ -249,15 +250,19 @@ def bench_mc(scenario: str | None = None, repeats: int | None = None) -> int:
     n = repeats or 4
     d = run(spec, n_runs=n)
     print(f"mc bench: {spec.name}, {n} runs per configuration")
-    base = None
+    rates = {k: r["runs_per_min"] for k, r in d["configs"].items() if "skipped" not in r}
     for name, r in d["configs"].items():
         if "skipped" in r:
-            print(f"  {name:<14} skipped: {r['skipped']}")
+            print(f"  {name:<17} skipped: {r['skipped']}")
             continue
-        base = base or r["runs_per_min"]
+        ratios = [
+            f"{r['runs_per_min'] / rates[b]:.2f} x {label}"
+            for b, label in (("local-1", "local-1"), ("local-1-one-core", "one core"))
+            if b in rates and b != name
+        ]
         print(
-            f"  {name:<14} {r['runs_per_min']:6.2f} runs/min  ({r['wall_s']:.0f} s, speed-up "
-            f"{r['runs_per_min'] / base:.2f} x)  -> 100 runs in {100 / r['runs_per_min']:.0f} min"
+            f"  {name:<17} {r['runs_per_min']:6.2f} runs/min  ({r['wall_s']:.0f} s; "
+            f"{', '.join(ratios) or 'reference'})  -> 100 runs in {100 / r['runs_per_min']:.0f} min"
         )
     return 0
 

@@ -178,6 +178,10 @@ class Camera:
         """Render RGB and, with ``truth``, depth and segmentation; wait for them."""
         return self.shoot(data, t_s, truth).frame()
 
+    def wait_ready(self) -> None:
+        """Wait until the uploads queued so far are done (the first frame can render)."""
+        self._thread.submit(_FIRST, lambda: None).result()
+
     def hold_truth(self) -> None:
         """Keep the truth passes (and their ``then``) queued until `release_truth`:
         while the HDA runs, the render thread would only slow it down."""

@@ -156,3 +156,10 @@ def sleepy_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -
         (Path(out_dir) / "started").write_text(str(os.getpid()))
     time.sleep(60.0)
     return fast_run(spec, run_index, out_dir, terrain_seed)
+
+
+def one_cpu_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> dict:
+    """`fast_run` that lands only when its process may run on one CPU alone."""
+    summary = fast_run(spec, run_index, out_dir, terrain_seed, truth)
+    summary["success"] = len(os.sched_getaffinity(0)) == 1
+    return summary

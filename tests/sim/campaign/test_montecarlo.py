@@ -243,6 +243,20 @@ def test_bench_mc_reports_runs_per_minute(spec):
     assert "skipped" in dask or dask["runs_per_min"] > 0
 
 
+@pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs CPU affinity and two CPUs",
+)
+def test_bench_mc_one_core_worker_runs_on_one_cpu_and_gives_the_cpus_back(spec):
+    cpus = os.sched_getaffinity(0)
+    result = bench_mc(
+        spec, n_runs=2, run_fn="fake_runs:one_cpu_run", configs=("local-1-one-core", "local-1")
+    )
+    assert result["configs"]["local-1-one-core"]["success_rate"] == 1.0
+    assert result["configs"]["local-1"]["success_rate"] == 0.0
+    assert os.sched_getaffinity(0) == cpus
+
+
 # --------------------------------------------------------------------------- recordings
 def _recordings(out: Path) -> list[str]:
     return sorted(str(p.relative_to(out)) for p in out.glob("runs/*/*.rrd"))
