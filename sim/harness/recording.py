@@ -134,11 +134,13 @@ class Recorder:
         self.period_s = 1.0 / record_hz
         self._next_s = 0.0
         self._steps = 0
-        self._track: list[np.ndarray] = []
         self._last_plan = None
         # The state at the recording rate, sent as columns at `close` (one message per
         # entity instead of one per sample: a tenth of the recording's time).
         self._states: dict[str, list] = {k: [] for k in ("t_s", "step", "r_W", "q_xyzw", *PLOTS)}
+        self._track_rows: list[tuple] = []  # (t_s, step, points of the track so far)
+        self._plan_rows: list[tuple] = []  # (t_s, step, the new plan's positions)
+        self._flight = None  # (terrain, lander spec) of the flight, from its first state
 
     def _time(self, t_s: float, step: int | None = None) -> None:
         self.rec.set_time("sim_time", duration=float(t_s))
@@ -288,70 +290,79 @@ class Recorder:
 
     def log_state(self, t_s: float, physics, cmd, controller) -> None:
         """Lander pose, trajectories and plots, at the recording rate (called once per
-        control step: the calls are counted as the ``step`` timeline)."""
+        control step: the calls are counted as the ``step`` timeline). Everything is
+        buffered and sent as columns at `close`."""
         step, self._steps = self._steps, self._steps + 1
         if t_s + 1e-9 < self._next_s:
             return
         self._next_s = t_s + self.period_s
-        rec = self.rec
+        if self._flight is None:
+            world = physics.world
+            self._flight = (world.terrain, world.spec.lander)
         q = physics.q_WB
         r = np.array(physics.r_W, float)
-        lander = physics.world.spec.lander
-        terrain_z = float(physics.world.terrain.elevation(r[0], r[1]))
         st = self._states
         st["t_s"].append(float(t_s))
         st["step"].append(step)
         st["r_W"].append(r)
         st["q_xyzw"].append([q[1], q[2], q[3], q[0]])
-        st["altitude"].append(float(r[2] - terrain_z - lander.com_height_m))
         st["speed"].append(float(np.linalg.norm(physics.v_W)))
         st["fuel"].append(float(physics.propellant_kg))
-        st["throttle"].append(float(physics.thrust_N / lander.thrust_max_N))
+        st["throttle"].append(float(physics.thrust_N / self._flight[1].thrust_max_N))
         st["tilt"].append(float(physics.tilt_deg))
-        self._track.append(r)
+        n = len(st["r_W"])
+        if n % _TRACK_EVERY == 1:  # the whole flown strip, now and then
+            self._track_rows.append((float(t_s), step, n))
         plan = getattr(controller, "plan", None)
-        new_plan = plan is not None and plan is not self._last_plan and plan.ok
-        if len(self._track) % _TRACK_EVERY == 1 or new_plan:
-            self._time(t_s, step)
-        if len(self._track) % _TRACK_EVERY == 1:  # the whole strip: log it now and then
-            rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
-        if new_plan:
+        if plan is not None and plan is not self._last_plan and plan.ok:
             self._last_plan = plan
-            rec.log(TRAJ_PLAN, rr.LineStrips3D([plan.r_W], colors=[(0, 200, 255)]))
+            self._plan_rows.append((float(t_s), step, np.asarray(plan.r_W, float)))
 
     def _send_states(self) -> None:
-        """The buffered states as columns on both timelines."""
+        """The buffered states, trajectory strips and plans as columns on both timelines."""
         st = self._states
         if not st["t_s"]:
             return
-        times = [
-            rr.TimeColumn("sim_time", duration=np.array(st["t_s"])),
-            rr.TimeColumn("step", sequence=np.array(st["step"], np.int64)),
-        ]
+        r_W = np.array(st["r_W"])
+        terrain, lander = self._flight
+        # The altitude over the hfields, in one call for every sample (the same numbers
+        # as one at a time: elementwise arithmetic).
+        ground_m = terrain.elevation(r_W[:, 0], r_W[:, 1])
+        st["altitude"] = list(r_W[:, 2] - ground_m - lander.com_height_m)
+        times = _time_columns([t for t in st["t_s"]], st["step"])
         self.rec.send_columns(
             LANDER,
             indexes=times,
-            columns=rr.Transform3D.columns(
-                translation=np.array(st["r_W"]), quaternion=np.array(st["q_xyzw"])
-            ),
+            columns=rr.Transform3D.columns(translation=r_W, quaternion=np.array(st["q_xyzw"])),
         )
         for name in PLOTS:
             self.rec.send_columns(
                 f"plots/{name}", indexes=times, columns=rr.Scalars.columns(scalars=st[name])
             )
+        for entity, rows, color in (
+            (TRAJ_ACTUAL, [(t, k, r_W[:n]) for t, k, n in self._track_rows], (255, 200, 0)),
+            (TRAJ_PLAN, self._plan_rows, (0, 200, 255)),
+        ):
+            if rows:
+                self.rec.send_columns(
+                    entity,
+                    indexes=_time_columns([t for t, _, _ in rows], [k for _, k, _ in rows]),
+                    columns=rr.LineStrips3D.columns(
+                        strips=[strip for _, _, strip in rows], colors=[color] * len(rows)
+                    ),
+                )
         for values in st.values():
             values.clear()
+        self._track_rows.clear()
+        self._plan_rows.clear()
 
     def close(self) -> Path:
         """Flush, close and move the file to its final name."""
         st = self._states
-        last = (st["t_s"][-1], st["step"][-1]) if st["t_s"] else None
+        last = (st["t_s"][-1], st["step"][-1], len(st["r_W"])) if st["t_s"] else None
+        if last is not None and self._track_rows[-1:] != [last]:
+            self._track_rows.append(last)  # the whole strip at the last state's time
         self._send_states()
-        if self._track:
-            rec = self.rec
-            if last is not None:  # the whole strip at the last state's time
-                self._time(*last)
-            rec.log(TRAJ_ACTUAL, rr.LineStrips3D([np.array(self._track)], colors=[(255, 200, 0)]))
         self.rec.flush()
         self.rec.disconnect()
         os.replace(self.tmp, self.path)
@@ -366,6 +377,14 @@ class Recorder:
             pass
         finally:
             self.tmp.unlink(missing_ok=True)
+
+
+def _time_columns(t_s: list, steps: list) -> list:
+    """Both timelines as index columns."""
+    return [
+        rr.TimeColumn("sim_time", duration=np.array(t_s, float)),
+        rr.TimeColumn("step", sequence=np.array(steps, np.int64)),
+    ]
 
 
 def _site_label(site: dict) -> str:

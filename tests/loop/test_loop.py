@@ -77,6 +77,29 @@ def test_recorded_state_is_the_flight_at_the_recording_rate(benign_recorded):
     assert float(np.ravel(alt[0])[0]) > 350.0 and abs(float(np.ravel(alt[-1])[0])) < 0.5
 
 
+def test_recorded_trajectories_grow_with_the_flight_and_show_each_new_plan(benign_recorded):
+    """The flown strip (sent as columns at close, every 5th state) is at each time the
+    track so far, ending with the whole of it; each plan strip starts where the lander
+    was when it was made and ends on the ground at the target."""
+    s, out = benign_recorded
+    rrd = out / "run.rrd"
+    t, xyz = _columns(rrd, "/world/lander", "Transform3D:translation")
+    track = np.array([np.ravel(v) for v in xyz])
+    ts, strips = _columns(rrd, "/world/trajectory/actual", "LineStrips3D:strips")
+    assert len(strips) == pytest.approx(len(t) / 5, abs=2) and ts[-1] == t[-1]
+    for when, rows in zip(ts, strips, strict=True):
+        strip = np.array(rows[0])
+        n = int(np.searchsorted(t, when, side="right"))
+        np.testing.assert_allclose(strip, track[:n], atol=1e-4)  # float32 in the file
+    tp, plans = _columns(rrd, "/world/trajectory/plan", "LineStrips3D:strips")
+    assert len(plans) >= 5 and np.all(np.diff(tp) > 0)
+    for when, rows in zip(tp, plans, strict=True):
+        plan = np.array(rows[0])
+        i = int(np.searchsorted(t, when))
+        assert np.linalg.norm(plan[0] - track[i]) < 5.0  # nav's state, at most a step old
+        assert np.linalg.norm(plan[-1][:2] - np.array(s["site"]["selected_m"])[:2]) < 1e-3
+
+
 def test_recorded_depth_cloud_lies_on_the_terrain_where_it_was_taken(benign_recorded):
     """Each shot's depth cloud is fixed in W (not riding on the lander): on the terrain mesh."""
     _, out = benign_recorded
