@@ -138,6 +138,7 @@ class Camera:
         self._mjv_camera.fixedcamid = world.camera_id
         self._rect = mujoco.MjrRect(0, 0, self.width_px, self.height_px)
         self._gl_context = self._mjr_context = None
+        self._closed = False
         self.busy_s = {"upload_s": 0.0, "render_s": 0.0}  # the render thread's wall time
         self._thread = _RenderThread()
         try:
@@ -158,6 +159,8 @@ class Camera:
         the depth and segmentation pass; ``then(frame)`` runs on the render thread
         after it (e.g. the truth labels), its result in `Shot.result`.
         """
+        if self._closed:
+            raise RuntimeError("the camera is closed")
         scene = mujoco.MjvScene(self.world.model, maxgeom=_MAX_GEOM)
         mujoco.mjv_updateScene(
             self.world.model, data, self._option, None, self._mjv_camera,
@@ -196,7 +199,10 @@ class Camera:
         self._thread.submit(_FIRST, self._upload_textures)
 
     def close(self) -> None:
-        """Finish what is queued and free the GL context."""
+        """Finish what is queued and free the GL context (again: nothing)."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.release_truth()
             self._thread.submit(_LAST, self._free).result()

@@ -199,3 +199,12 @@ def test_camera_shoots_while_the_caller_steps_on_and_holds_truth_until_released(
         cam.shoot(physics.data, 2.0, truth=True)  # still held at close: close runs it
     finally:
         cam.close()
+
+
+def test_a_closed_camera_refuses_shots_and_closes_once():
+    built = build(small_spec("camera.width_px=320", "camera.height_px=240"))
+    cam = Camera(built.world)
+    cam.close()
+    cam.close()  # a second close returns at once (its thread is gone)
+    with pytest.raises(RuntimeError, match="closed"):
+        cam.shoot(Physics(built.world).data, 0.0)
