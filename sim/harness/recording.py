@@ -296,9 +296,7 @@ class Recorder:
         if t_s + 1e-9 < self._next_s:
             return
         self._next_s = t_s + self.period_s
-        if self._flight is None:
-            world = physics.world
-            self._flight = (world.terrain, world.spec.lander)
+        self._flight = self._flight or (physics.world.terrain, physics.world.spec.lander)
         q = physics.q_WB
         r = np.array(physics.r_W, float)
         st = self._states
@@ -319,7 +317,8 @@ class Recorder:
             self._plan_rows.append((float(t_s), step, np.asarray(plan.r_W, float)))
 
     def _send_states(self) -> None:
-        """The buffered states, trajectory strips and plans as columns on both timelines."""
+        """The buffered states, trajectory strips and plans as columns on both timelines
+        (once, at close)."""
         st = self._states
         if not st["t_s"]:
             return
@@ -329,7 +328,7 @@ class Recorder:
         # as one at a time: elementwise arithmetic).
         ground_m = terrain.elevation(r_W[:, 0], r_W[:, 1])
         st["altitude"] = list(r_W[:, 2] - ground_m - lander.com_height_m)
-        times = _time_columns([t for t in st["t_s"]], st["step"])
+        times = _time_columns(st["t_s"], st["step"])
         self.rec.send_columns(
             LANDER,
             indexes=times,
@@ -351,10 +350,6 @@ class Recorder:
                         strips=[strip for _, _, strip in rows], colors=[color] * len(rows)
                     ),
                 )
-        for values in st.values():
-            values.clear()
-        self._track_rows.clear()
-        self._plan_rows.clear()
 
     def close(self) -> Path:
         """Flush, close and move the file to its final name."""
