@@ -208,36 +208,46 @@ def _accuracy(cfg, frames, terrain) -> str:
 def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     """Wall time of one run split into its stages, recorded (as `lander run`) and not
     (as campaigns with ``--record none``: no truth labels, RGB frames only); physics
-    real-time factor."""
+    real-time factor. With ``repeats`` > 1 each flies that many times, in turns, and the
+    table is the run of median total (the machine's speed drifts between runs)."""
     from sim.harness.runner import run_one
 
     spec = _spec(scenario)
-    runs = {}
+    n = max(1, repeats or 1)
+    runs: dict[str, list] = {"recorded": [], "unrecorded": []}
+    unrecorded = updated(spec, {"sim": {"record": False}}, "lander bench loop")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, run_spec, out in (
-            ("recorded", spec, Path(tmp)),
-            ("unrecorded", updated(spec, {"sim": {"record": False}}, "lander bench loop"), None),
-        ):
-            t0 = time.perf_counter()
-            summary = run_one(run_spec, 0, out)
-            runs[name] = (summary, time.perf_counter() - t0)
-    summary = runs["recorded"][0]
+        for _ in range(n):
+            for name, run_spec, out in (
+                ("recorded", spec, Path(tmp)),
+                ("unrecorded", unrecorded, None),
+            ):
+                t0 = time.perf_counter()
+                summary = run_one(run_spec, 0, out)
+                runs[name].append((time.perf_counter() - t0, summary))
+    median = {k: sorted(v, key=lambda r: r[0])[(len(v) - 1) // 2] for k, v in runs.items()}
+    summary = median["recorded"][1]
     sim_s = summary["sim_time_s"]
-    print(f"loop bench: {spec.name}, {sim_s:.1f} s of simulated flight")
+    print(f"loop bench: {spec.name}, {sim_s:.1f} s of simulated flight, {n} run(s) each")
     print(f"  {'phase':<20} {'recorded':>9} {'unrecorded':>11}")
     for k in summary["wall_timings_s"]:
-        row = [runs[n][0]["wall_timings_s"].get(k, 0.0) for n in runs]
+        row = [median[name][1]["wall_timings_s"].get(k, 0.0) for name in runs]
         print(f"  {k:<20} {row[0]:7.2f} s {row[1]:9.2f} s")
-    walls = [runs[n][1] for n in runs]
+    walls = [median[name][0] for name in runs]
     print(
-        f"  {'total':<20} {walls[0]:7.2f} s {walls[1]:9.2f} s   (target <= {LOOP_TARGET_S:g} s: "
+        f"  {'total' + (' (median)' if n > 1 else ''):<20} {walls[0]:7.2f} s {walls[1]:9.2f} s"
+        f"   (target <= {LOOP_TARGET_S:g} s: "
         f"{_ok(walls[0], LOOP_TARGET_S)}, {_ok(walls[1], LOOP_TARGET_S)})"
     )
+    if n > 1:
+        for name in runs:
+            totals = ", ".join(f"{w:.2f}" for w, _ in runs[name])
+            print(f"  {name} totals in order: {totals} s")
     rtf = sim_s / max(summary["wall_timings_s"].get("physics_s", 1e-9), 1e-9)
     print(
         f"  physics alone: {rtf:.0f} x real time (target >= 100 x {'ok' if rtf >= 100 else 'UNDER TARGET'})"
     )
-    outcomes = ["landed" if s["success"] else s["failure_modes"] for s, _ in runs.values()]
+    outcomes = ["landed" if s["success"] else s["failure_modes"] for _, s in median.values()]
     print(f"  outcomes: {outcomes[0]}, {outcomes[1]}")
     return 0
 
