@@ -93,9 +93,14 @@ class CameraSensor:
         self._taken: list[_Taken] = []
         self._logged = 0  # how many delivered frames have gone to the recorder
         self.taken = 0
-        # render_s and labels_s run on the camera's thread, beside the loop; camera_wait_s
-        # is the loop's time waiting for it.
-        self.wall_s = {"render_s": 0.0, "labels_s": 0.0, "camera_wait_s": 0.0}
+        self._wall_s = {"labels_s": 0.0, "camera_wait_s": 0.0}
+
+    @property
+    def wall_s(self) -> dict[str, float]:
+        """Wall times: render_s and labels_s run on the camera's thread, beside the loop;
+        camera_wait_s is the loop's time waiting for it."""
+        render_s = self._camera.busy_s["render_s"] if self._camera is not None else 0.0
+        return {"render_s": render_s, **self._wall_s}
 
     @property
     def delivered(self) -> int:
@@ -131,7 +136,7 @@ class CameraSensor:
             )  # fmt: skip
             for k in self._taken
         ]
-        self.wall_s["camera_wait_s"] += time.perf_counter() - t0
+        self._wall_s["camera_wait_s"] += time.perf_counter() - t0
         self._hda_served = True  # the held truth renders from the next step, after the HDA
         return frames
 
@@ -158,7 +163,7 @@ class CameraSensor:
         """Truth labels of a finished frame (runs on the camera's thread)."""
         t0 = time.perf_counter()
         label = self._labeller.label(rendered, self._physics.world.rock_geom_to_rock)
-        self.wall_s["labels_s"] += time.perf_counter() - t0
+        self._wall_s["labels_s"] += time.perf_counter() - t0
         return label
 
     def _log(self, wait: bool) -> None:
@@ -171,5 +176,4 @@ class CameraSensor:
             self._recorder.log_frame(k.shot.t_s, k.shot.frame(), k.shot.result(), k.nav_pose)
             self._logged += 1
         if wait:
-            self.wall_s["camera_wait_s"] += time.perf_counter() - t0
-        self.wall_s["render_s"] = self._camera.busy_s["render_s"] if self._camera else 0.0
+            self._wall_s["camera_wait_s"] += time.perf_counter() - t0

@@ -85,6 +85,8 @@ class Terrain:
     source: str = "procedural"
     info: dict = field(default_factory=dict)
     unknown_fine: np.ndarray | None = None
+    # Cast-shadow masks already computed, by (sun elevation, azimuth) (`shadow_mask`).
+    _shadow_masks: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         if self.unknown_fine is None:
@@ -225,7 +227,7 @@ class Terrain:
         labels of a run both read it.
         """
         key = (float(sun_elevation_deg), float(sun_azimuth_deg))
-        cache = self.__dict__.setdefault("_shadow_masks", {})
+        cache = self._shadow_masks
         if key not in cache:
             mask = shadows.shadow_mask(
                 self.surface_m, self.fine.posting_m, sun_elevation_deg, sun_azimuth_deg
