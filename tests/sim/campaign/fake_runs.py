@@ -153,7 +153,10 @@ def sleepy_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -
     """Marks its attempt folder (``started``), then sleeps for a minute: a long run."""
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / "started").write_text(str(os.getpid()))
+        # Written then renamed: a reader that globs ``started`` never sees it empty.
+        marker = Path(out_dir) / "started"
+        marker.with_name("started.part").write_text(str(os.getpid()))
+        marker.with_name("started.part").replace(marker)
     time.sleep(60.0)
     return fast_run(spec, run_index, out_dir, terrain_seed)
 
