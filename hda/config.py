@@ -78,6 +78,10 @@ class HdaConfig:
         shadow_min_points: 'shadow_verified': fewest SfM points on a candidate's shadowed
             pixels when shadow covers more than shadow_max_unverified of it.
         shadow_max_unverified: share of a candidate that may be shadow without points on it.
+        max_divert_m: sites whose centre lies farther than this from the ILS (W's origin),
+            horizontally, are dropped [m]: the divert range the mission allows (None: any
+            site in view; the simulator sets it to the reach of its terrain's truth,
+            `sim.scenario.ScenarioSpec.divert_range_m`).
         least_bad_diameter_m: 'least_bad': the smallest region diameter accepted [m] (the
             lander's footpads span about 4.6 m).
         network_full_resolution: run the network on the frame at its own size instead of
@@ -128,6 +132,7 @@ class HdaConfig:
     shadow_min_points: int = 4
     shadow_max_unverified: float = 0.05
     least_bad_diameter_m: float = 6.0
+    max_divert_m: float | None = None
 
     def __post_init__(self):
         # The detector and site finder names are checked where they are looked up (the
@@ -149,5 +154,7 @@ class HdaConfig:
             )
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
+        if self.max_divert_m is not None and not self.max_divert_m > 0:
+            raise ValueError("max_divert_m must be > 0 (or None: no limit)")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:
             raise ValueError("vfde_m must be > 0 and safety_margin_m >= 0")

@@ -318,6 +318,9 @@ class HdaPipeline:
             if not np.isfinite(area) or 2 * radius < diameter_m:
                 rejected.append("footprint smaller than the VFDE")
                 continue
+            if c.max_divert_m is not None and np.hypot(centre[0], centre[1]) > c.max_divert_m:
+                rejected.append("beyond the divert range")
+                continue
             rejected.append(None)
             roughness = fit.roughness_rms_m if c.roughness_measure == "rms" else fit.roughness_m
             terms = cost_terms(

@@ -158,8 +158,9 @@ def _bench_hda_as_flown(spec, frames, terrain, n_runs: int) -> None:
 
     from hda.bench import bench_hda as run
     from hda.bench import format_table
+    from sim.selectors import HdaSelector
 
-    cfg = spec.hda.pipeline_config()
+    cfg = HdaSelector.pipeline_config(spec)
     print(
         f"-- as {spec.name} flies it: detector {cfg.detector}, site finder {cfg.site_finder}, "
         f"{cfg.n_orb_features} ORB features, matcher {cfg.sfm_matcher} ({n_runs} runs)"

@@ -202,8 +202,9 @@ class HdaSelector:
 
     @staticmethod
     def pipeline_config(spec: ScenarioSpec) -> HdaConfig:
-        """The pipeline's configuration: the scenario's ``hda`` section."""
-        return spec.hda.pipeline_config()
+        """The pipeline's configuration: the scenario's ``hda`` section, with its divert
+        range (`ScenarioSpec.divert_range_m`: null is as far as the terrain has truth)."""
+        return replace(spec.hda.pipeline_config(), max_divert_m=spec.divert_range_m())
 
     def select(self, frames: list[Frame], reachable: Reachable) -> Selection:
         """Run the pipeline; the best-ranked site, or why there is none."""
@@ -232,7 +233,7 @@ class PerfectPerceptionSelector(HdaSelector):
 
     @staticmethod
     def pipeline_config(spec: ScenarioSpec) -> HdaConfig:
-        return replace(spec.hda.pipeline_config(), detector="labels")
+        return replace(HdaSelector.pipeline_config(spec), detector="labels")
 
 
 def site_to_dict(s) -> dict:

@@ -25,6 +25,7 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
     """
     lines = lines or {}
     check_budgets(spec, file, lines)
+    check_divert_range(spec, file, lines)
     if spec.hda.selector == "hda" and spec.hda.detector == "network":
         from hda.network import ModelError, check_model  # local: network scenarios only
 
@@ -42,3 +43,24 @@ def check_files(spec: ScenarioSpec, file: str, lines: dict | None = None) -> Non
         check_dem(spec.terrain)
     except (OSError, ValueError) as e:
         raise InputError(file, ".".join(key), str(e), lines.get(key)) from None
+
+
+def check_divert_range(spec: ScenarioSpec, file: str, lines: dict | None = None) -> None:
+    """Refuse an HDA divert range whose sites could lie beyond the fine terrain: the judge
+    has no truth there, so such a landing could not be scored.
+
+    Raises:
+        InputError: naming ``hda.max_divert_m``, its reach and the fine terrain's.
+    """
+    h, t = spec.hda, spec.terrain
+    if h.max_divert_m is None:  # null: the terrain's own reach (`ScenarioSpec.divert_range_m`)
+        return
+    if h.max_divert_m + h.vfde_m / 2.0 > t.fine_extent_m / 2.0:
+        raise InputError(
+            file,
+            "hda.max_divert_m",
+            f"{h.max_divert_m:g} m plus the VFDE's radius ({h.vfde_m / 2.0:g} m) reaches "
+            f"beyond the fine terrain's half width ({t.fine_extent_m / 2.0:g} m, "
+            "terrain.fine_extent_m), where a landing has no truth to judge it",
+            (lines or {}).get(("hda", "max_divert_m")),
+        )

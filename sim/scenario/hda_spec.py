@@ -224,6 +224,14 @@ class HdaSpec(StrictSpec):
         description="Second look 'least_bad': the smallest region diameter accepted, m (at "
         "most vfde_m; the lander's footpads span about 4.6 m).",
     )
+    max_divert_m: PosFloat | None = Field(
+        HdaConfig.max_divert_m,
+        title="Divert range",
+        description="Sites whose centre lies farther than this from the ILS, horizontally, "
+        "are dropped, m. null: as far as the world has truth to judge a landing "
+        "(terrain.fine_extent_m / 2 less the VFDE's radius: 115 m on the default terrain); "
+        "a value beyond that is refused.",
+    )
     roughness_measure: Literal["rms", "max"] = Field(
         HdaConfig.roughness_measure,
         title="Roughness measure",

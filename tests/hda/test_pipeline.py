@@ -40,6 +40,21 @@ def test_sites_are_ranked_valid_and_off_rocks(approach, terrain, finder):
     assert res.diagnostics.mask.shape == approach[-1].image.shape[:2]
 
 
+def test_sites_beyond_the_divert_range_are_dropped(approach):
+    everywhere = HdaPipeline(HdaConfig(**PAPER)).run(approach)
+    far_m = [float(np.hypot(*s.centre_W[:2])) for s in everywhere.sites]
+    assert len(far_m) >= 2 and max(far_m) > min(far_m)
+    cut_m = (max(far_m) + min(far_m)) / 2
+    near = HdaPipeline(HdaConfig(max_divert_m=cut_m, **PAPER)).run(approach)
+    kept_m = [float(np.hypot(*s.centre_W[:2])) for s in near.sites]
+    assert kept_m and max(kept_m) <= cut_m
+    # The near sites of the first run stay (the far ones freed their places in max_sites).
+    assert {round(d, 6) for d in far_m if d <= cut_m} <= {round(d, 6) for d in kept_m}
+    none = HdaPipeline(HdaConfig(max_divert_m=1.0, second_looks=(), **PAPER))
+    res = none.run(approach)
+    assert not res.sites and "beyond the divert range" in res.reason
+
+
 def test_reachability_drops_and_costs(approach):
     base = HdaPipeline(HdaConfig(fuel_weight_per_kg=0.01, **PAPER))
 

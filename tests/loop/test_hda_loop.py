@@ -11,6 +11,7 @@ from sim.harness.recording import HDA_DETECTIONS, HDA_MASK
 from sim.harness.replay import check_recording, read_entities
 from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
+from sim.selectors import HdaSelector
 from tests.loop.conftest import fly
 
 
@@ -91,7 +92,7 @@ def top_site_truly_safe(
     frames, built = render_imaging_window(spec)
     out = {}
     for detector in detectors:
-        config = replace(spec.hda.pipeline_config(), detector=detector)
+        config = replace(HdaSelector.pipeline_config(spec), detector=detector)
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
         out[detector] = c is not None and bool(

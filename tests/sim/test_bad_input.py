@@ -90,6 +90,8 @@ SCENARIO_CASES = [
     ("model_input_multiple_0", NETWORK.format(model="multiple0.onnx"), ["input_multiple"]),
     ("model_dilate_abc", NETWORK.format(model="dilate_abc.onnx"), ["hazard_dilate_px"]),
     ("date_as_name", "name: 2024-01-01\n", ["name"]),
+    # Sites out to 118 m, footprints to 123 m: past the 120 m of the fine terrain's truth.
+    ("divert_past_truth", "hda:\n  max_divert_m: 118\n", ["hda.max_divert_m", "120 m"]),
 ]
 # Only `lander validate` looks at the dispersions (`lander run` flies the nominal).
 VALIDATE_CASES = [

@@ -291,3 +291,21 @@ def test_shipped_scenarios_fly_the_network_and_perfect_perception_is_a_named_bas
             "description"
         ]
     )
+
+
+def test_the_hda_diverts_only_as_far_as_the_terrain_has_truth():
+    """Null (the default): the fine terrain's half width less the VFDE's radius, so a site's
+    footprint never leaves the ground the judge knows; an explicit range is kept."""
+    from sim.selectors import SELECTORS
+
+    nominal = load_scenario("scenarios/nominal.yaml")
+    assert nominal.divert_range_m() == 240.0 / 2 - 10.0 / 2
+    for name in ("hda", "perfect_perception"):
+        config = SELECTORS.lookup(name).pipeline_config(nominal)
+        assert config.max_divert_m == 115.0, name
+    small = load_scenario(None, ["terrain.fine_extent_m=100", "hda.vfde_m=8"])
+    assert SELECTORS.lookup("hda").pipeline_config(small).max_divert_m == 46.0
+    own = load_scenario(None, ["hda.max_divert_m=60"])
+    assert SELECTORS.lookup("hda").pipeline_config(own).max_divert_m == 60.0
+    with pytest.raises(InputError, match="hda.max_divert_m: 116 m plus"):
+        load_scenario(None, ["hda.max_divert_m=116"])
