@@ -78,6 +78,10 @@ class HdaConfig:
         shadow_min_points: 'shadow_verified': fewest SfM points on a candidate's shadowed
             pixels when shadow covers more than shadow_max_unverified of it.
         shadow_max_unverified: share of a candidate that may be shadow without points on it.
+        shading_weight: weight of the shading term in J, the site's brightness spread
+            over `hda.shading.SHADING_REF` (`hda.shading.shading_spread`: relief the
+            structure from motion cannot resolve still shades the ground); 0 is the
+            paper's J (the default).
         max_divert_m: sites whose centre lies farther than this from the ILS (W's origin),
             horizontally, are dropped [m]: the divert range the mission allows (None: any
             site in view; the simulator sets it to the reach of its terrain's truth,
@@ -133,6 +137,7 @@ class HdaConfig:
     shadow_max_unverified: float = 0.05
     least_bad_diameter_m: float = 6.0
     max_divert_m: float | None = None
+    shading_weight: float = 0.0
 
     def __post_init__(self):
         # The detector and site finder names are checked where they are looked up (the
@@ -154,6 +159,8 @@ class HdaConfig:
             )
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
+        if not self.shading_weight >= 0:
+            raise ValueError("shading_weight must be >= 0")
         if self.max_divert_m is not None and not self.max_divert_m > 0:
             raise ValueError("max_divert_m must be > 0 (or None: no limit)")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:

@@ -109,7 +109,8 @@ def _cross3(a, b) -> np.ndarray:
     )
 
 
-def _plane_basis(normal_W):
+def plane_basis(normal_W):
+    """(e1, e2): unit vectors spanning the plane of the normal (e1 along-track when level)."""
     n = np.asarray(normal_W, float) / np.linalg.norm(normal_W)
     # e1 stays in the x-z plane of W when the plane is level: the along-track direction.
     e2 = _cross3(n, (1.0, 0.0, 0.0))
@@ -142,7 +143,7 @@ def vfde_extents_px(uv, vfde_m, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0, n_boundar
     out = np.full((len(c), 2), np.nan)
     if not ok.any():
         return out
-    e1, e2 = _plane_basis(normal_W)
+    e1, e2 = plane_basis(normal_W)
     a = np.linspace(0.0, 2 * np.pi, n_boundary, endpoint=False)
     offsets = 0.5 * vfde_m * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
     rings = (c[ok][:, None, :] + offsets[None]).reshape(-1, 3)
@@ -171,7 +172,7 @@ def region_on_plane(boundary_px, centre_px, K, R_WC, r_W, normal_W=_UP_W, d_m=0.
     P, c = PC[:-1], PC[-1]
     if not np.all(np.isfinite(PC)):
         return float("nan"), float("nan"), c
-    e1, e2 = _plane_basis(normal_W)
+    e1, e2 = plane_basis(normal_W)
     q = (P - c) @ np.column_stack([e1, e2])
     b = np.concatenate([q[1:], q[:1]])  # the next vertex of each
     x, y = q[:, 0], q[:, 1]

@@ -13,6 +13,7 @@ from hda.labels import NOT_SAFE, SHADOW, hazard_mask
 from hda.planes import fit_plane
 from hda.ranking import Reachable, cost_terms, rank_sites
 from hda.sfm import Sfm
+from hda.shading import SHADING_REF, shading_spread, to_gray
 from hda.sites import make_finder
 from hda.types import Diagnostics, Frame, HdaResult, Site
 
@@ -77,6 +78,25 @@ def _rejection_summary(rejected, counts: dict) -> str:
         if n:
             why[k] = why.get(k, 0) + n
     return ", ".join(f"{k}: {n}" for k, n in why.items())
+
+
+def _candidate_points(cd, uv_ref: np.ndarray, by_u: np.ndarray, u_sorted: np.ndarray):
+    """(boundary polygon in px, indices of the points inside) of a candidate; by_u sorts
+    the points by u (u_sorted their u), so only those within its u range are tested."""
+    cu, cv = cd.centre_px
+    if cd.shape == "disk":
+        u_lo, u_hi = cu - cd.size_px / 2, cu + cd.size_px / 2
+        boundary = fp.disk_boundary_px(cu, cv, cd.size_px / 2)
+    else:
+        x0, y0, w, h = cd.box_px
+        u_lo, u_hi = x0 - 0.5, x0 + w - 0.5
+        boundary = fp.box_boundary_px(x0, y0, w, h)
+    near = np.sort(by_u[np.searchsorted(u_sorted, u_lo) : np.searchsorted(u_sorted, u_hi, "right")])
+    u, v = uv_ref[near, 0], uv_ref[near, 1]
+    if cd.shape == "disk":
+        return boundary, near[np.hypot(u - cu, v - cv) <= cd.size_px / 2]
+    in_box = (u >= x0 - 0.5) & (u < x0 + w - 0.5) & (v >= y0 - 0.5) & (v < y0 + h - 0.5)
+    return boundary, near[in_box]
 
 
 class HdaPipeline:
@@ -270,28 +290,13 @@ class HdaPipeline:
             ground to be verified (None: shadow was a hazard of the mask)."""
         c = self.config
         sites, fits, rejected = [], [], []
+        gray = to_gray(ref.image) if c.shading_weight > 0 else None
         # Points sorted by u: each candidate tests only the points within its u range.
         by_u = np.argsort(pc.uv_ref[:, 0], kind="stable")
         u_sorted = pc.uv_ref[by_u, 0]
         for cd in cands:
             cu, cv = cd.centre_px
-            if cd.shape == "disk":
-                u_lo, u_hi = cu - cd.size_px / 2, cu + cd.size_px / 2
-                boundary = fp.disk_boundary_px(cu, cv, cd.size_px / 2)
-            else:
-                x0, y0, w, h = cd.box_px
-                u_lo, u_hi = x0 - 0.5, x0 + w - 0.5
-                boundary = fp.box_boundary_px(x0, y0, w, h)
-            near = np.sort(
-                by_u[np.searchsorted(u_sorted, u_lo) : np.searchsorted(u_sorted, u_hi, "right")]
-            )
-            u, v = pc.uv_ref[near, 0], pc.uv_ref[near, 1]
-            if cd.shape == "disk":
-                inside = near[np.hypot(u - cu, v - cv) <= cd.size_px / 2]
-            else:
-                inside = near[
-                    (u >= x0 - 0.5) & (u < x0 + w - 0.5) & (v >= y0 - 0.5) & (v < y0 + h - 0.5)
-                ]
+            boundary, inside = _candidate_points(cd, pc.uv_ref, by_u, u_sorted)
             P = pc.points_W[inside]
             if len(P) < c.min_points_per_site:
                 fits.append(None)
@@ -326,6 +331,11 @@ class HdaPipeline:
             terms = cost_terms(
                 area, fit.slope_deg, roughness, 10.0, c.max_slope_deg, c.max_roughness_m
             )
+            if gray is not None:
+                spread = shading_spread(
+                    gray, centre, fit.normal_W, c.vfde_m / 2, ref.K, ref.R_WC, ref.r_W
+                )
+                terms["shading"] = c.shading_weight * spread / SHADING_REF if spread >= 0 else 0.0
             sites.append(
                 Site(
                     0,

@@ -4,6 +4,8 @@ import os
 
 import pytest
 
+import sim  # noqa: F401  (first: it pins OpenBLAS's kernels before numpy loads)
+
 if not os.environ.get("MUJOCO_GL"):  # unset or empty: EGL (set but empty fails in MuJoCo)
     os.environ["MUJOCO_GL"] = "egl"
 

@@ -224,6 +224,16 @@ class HdaSpec(StrictSpec):
         description="Second look 'least_bad': the smallest region diameter accepted, m (at "
         "most vfde_m; the lander's footpads span about 4.6 m).",
     )
+    shading_weight: Annotated[float, Field(ge=0)] = Field(
+        HdaConfig.shading_weight,
+        title="Shading term weight",
+        description="Weight of the shading term in the site cost J: the spread of the "
+        "ground's brightness inside the VFDE disc (relief too gentle for the structure "
+        "from motion still shades the ground under an oblique sun) over 0.3. 0 (the "
+        "default) = the paper's J (area, slope, roughness); 1 weighs it like the paper's "
+        "terms (README: top sites truly safe 17 against 15 of 20 on hazardous.yaml, 15 "
+        "against 17 on low_sun.yaml).",
+    )
     max_divert_m: PosFloat | None = Field(
         HdaConfig.max_divert_m,
         title="Divert range",

@@ -79,26 +79,34 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 # (19 on the former truth) and 8 / 10 landings (10 before).
 # With the second looks (hda.second_looks, 2026-12-15): labels 18 / 20, network 15 / 20.
 NETWORK_TOP_SITE_SAFE_OF_20 = 14  # measured 15 (14 before the second looks)
+SHADED_TOP_SITE_SAFE_OF_20 = 16  # measured 17 (2026-12-21), the paper's J 15
 LABELS_TOP_SITE_SAFE_OF_20 = 17  # measured 18 (14 before the second looks)
 LABELS_LANDED_OF_10 = 7  # measured 8
 
 
 def top_site_truly_safe(
-    seed: int, *detectors: str, scenario: str = "scenarios/hazardous.yaml"
+    seed: int, *variants, scenario: str = "scenarios/hazardous.yaml"
 ) -> dict[str, bool]:
-    """Per detector: is the pipeline's top site (the scenario's HDA settings, second looks
-    included) safe in the truth: a VFDE disc within the slope and hazard tolerances?"""
+    """Per variant: is the pipeline's top site (the scenario's HDA settings, second looks
+    included) safe in the truth: a VFDE disc within the slope and hazard tolerances?
+
+    A variant is a detector name, or (name, HdaConfig changes)."""
     spec = load_scenario(scenario, [f"seed={seed}"])
     frames, built = render_imaging_window(spec)
     out = {}
-    for detector in detectors:
-        config = replace(HdaSelector.pipeline_config(spec), detector=detector)
+    for variant in variants:
+        name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant
+        config = replace(HdaSelector.pipeline_config(spec), **changes)
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
-        out[detector] = c is not None and bool(
+        out[name] = c is not None and bool(
             built.terrain.footprint(c[0], c[1], radius_m=5.0).is_safe()
         )
     return out
+
+
+# The shading term in J (`hda.shading`, off by default), beside the paper's J.
+SHADED = ("network_shaded", {"detector": "network", "shading_weight": 1.0})
 
 
 def test_labels_top_site_on_hazardous_is_truly_safe():
@@ -107,21 +115,23 @@ def test_labels_top_site_on_hazardous_is_truly_safe():
 
 @pytest.mark.slow
 def test_labels_top_site_truly_safe_for_most_of_20_seeds():
-    runs = [top_site_truly_safe(k, "labels", "classical", "network") for k in range(20)]
+    runs = [top_site_truly_safe(k, "labels", "classical", "network", SHADED) for k in range(20)]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
     print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
     assert n["labels"] >= LABELS_TOP_SITE_SAFE_OF_20
     assert n["network"] >= NETWORK_TOP_SITE_SAFE_OF_20
+    assert n["network_shaded"] >= SHADED_TOP_SITE_SAFE_OF_20
 
 
-# low_sun.yaml (8 deg sun), with the second looks: labels 17 / 20, network 17 / 20.
-LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 16, "network": 16}
+# low_sun.yaml (8 deg sun), with the second looks: labels 17 / 20, network 17 / 20; with
+# the shading term 15 (2026-12-21: the 8 deg sun's shading does not follow the relief).
+LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 16, "network": 16, "network_shaded": 14}
 
 
 @pytest.mark.slow
 def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
     runs = [
-        top_site_truly_safe(k, "labels", "network", scenario="scenarios/low_sun.yaml")
+        top_site_truly_safe(k, "labels", "network", SHADED, scenario="scenarios/low_sun.yaml")
         for k in range(20)
     ]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
@@ -130,16 +140,21 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
         assert n[detector] >= floor, detector
 
 
-# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 17 / 20.
-PAPER_NETWORK_TOP_SITE_SAFE_OF_20 = 16
+# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 17 / 20,
+# with the shading term 17 (2026-12-21).
+PAPER_TOP_SITE_SAFE_OF_20 = {"network": 16, "network_shaded": 16}
 
 
 @pytest.mark.slow
 def test_paper_top_site_truly_safe_for_most_of_20_seeds():
-    runs = [top_site_truly_safe(k, "network", scenario="scenarios/paper.yaml") for k in range(20)]
-    n = sum(r["network"] for r in runs)
-    print(f"\ntop site truly safe on paper.yaml (of 20): network {n}")
-    assert n >= PAPER_NETWORK_TOP_SITE_SAFE_OF_20
+    runs = [
+        top_site_truly_safe(k, "network", SHADED, scenario="scenarios/paper.yaml")
+        for k in range(20)
+    ]
+    n = {d: sum(r[d] for r in runs) for d in runs[0]}
+    print(f"\ntop site truly safe on paper.yaml (of 20): {n}")
+    for variant, floor in PAPER_TOP_SITE_SAFE_OF_20.items():
+        assert n[variant] >= floor, variant
 
 
 def test_hda_lands_on_its_site_on_hazardous_and_records_it(tmp_path):

@@ -1,0 +1,83 @@
+"""Shading spread: how much the ground's brightness varies inside a site, a relief proxy.
+
+Under an oblique sun the brightness of regolith follows the local slope of the ground, so
+undulations the structure from motion cannot resolve still show in the image: 0.3 m of
+relief over a 10 m disc tilts the ground by a few degrees, while SfM points scatter about
+0.2 m at 566 m range. Measured 2026-12-21 on `hazardous.yaml` seeds 0 to 39 with the
+network (every ranked site against the footprint truth): 54 of the 57 sites that were not
+truly safe failed on relief (typically 0.32 to 0.36 m), only 13 on a rock over 0.3 m; the
+plane residual and a quadric fit to the SfM points were the same on safe and unsafe sites
+(medians 0.178 / 0.177 m and 0.29 / 0.31 m), the brightness spread defined here was not
+(median 0.298 on safe sites, 0.335 on unsafe ones).
+"""
+
+import cv2
+import numpy as np
+
+from hda.footprint import plane_basis, project
+
+# Fewer pixels than this inside the disc: no measurement (the term is then 0).
+_MIN_PIXELS = 16
+# The spread that costs as much as a site at the slope or roughness limit (a term of 1):
+# about the scenarios' typical site, so the term weighs like the paper's three.
+SHADING_REF = 0.3
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 brightness of an (H, W, 3) uint8 RGB image."""
+    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def shading_spread(
+    gray: np.ndarray,
+    centre_W,
+    normal_W,
+    radius_m: float,
+    K,
+    R_WC,
+    r_W,
+    blur_m: float = 0.5,
+) -> float:
+    """Spread of the ground's brightness inside a disc on the site's plane.
+
+    The brightness is low-passed (a Gaussian of ``blur_m`` on the ground, so that pixel
+    noise and regolith grain do not count), then the 5th to 95th percentile range inside
+    the disc is divided by its median: 0 for evenly lit ground, about 0.3 on the
+    scenarios' typical sites.
+
+    Args:
+        gray: (H, W) float32 brightness of the reference frame (`to_gray`).
+        centre_W: (3,) disc centre on the plane in W [m].
+        normal_W: (3,) unit plane normal.
+        radius_m: disc radius [m] (the VFDE's).
+        K, R_WC, r_W: the reference camera.
+        blur_m: standard deviation of the low-pass filter on the ground [m].
+
+    Returns:
+        The spread (>= 0), or NaN where the disc is off the image or too small to measure.
+    """
+    e1, e2 = plane_basis(normal_W)
+    th = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
+    ring = np.asarray(centre_W, float) + radius_m * (
+        np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2
+    )
+    uv, depth = project(ring, K, R_WC, r_W)
+    if not (np.all(depth > 0) and np.all(np.isfinite(uv))):
+        return float("nan")
+    h, w = gray.shape
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    radius_px = 0.25 * float((hi - lo).sum())  # mean of the two half-extents
+    sigma_px = max(blur_m * radius_px / radius_m, 0.5)
+    pad = int(np.ceil(3.0 * sigma_px))
+    x0, y0 = max(int(np.floor(lo[0])) - pad, 0), max(int(np.floor(lo[1])) - pad, 0)
+    x1, y1 = min(int(np.ceil(hi[0])) + pad + 1, w), min(int(np.ceil(hi[1])) + pad + 1, h)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return float("nan")
+    crop = cv2.GaussianBlur(gray[y0:y1, x0:x1], (0, 0), sigma_px)
+    inside = np.zeros(crop.shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(uv - (x0, y0)).astype(np.int32)], 1)
+    values = crop[inside.astype(bool)]
+    if values.size < _MIN_PIXELS:
+        return float("nan")
+    p5, p50, p95 = np.percentile(values, (5.0, 50.0, 95.0))
+    return float((p95 - p5) / max(p50, 1.0))

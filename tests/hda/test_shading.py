@@ -1,0 +1,76 @@
+"""The shading spread of a site (hda.shading) against images whose answer is known."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hda.config import HdaConfig
+from hda.footprint import look_at_R_WC
+from hda.pipeline import HdaPipeline
+from hda.shading import shading_spread
+
+# A nadir camera 100 m over level ground, f = 1000 px: 0.1 m per pixel, so a 5 m disc
+# about the point under the camera is a circle of 50 px about the principal point.
+F_PX, W_PX, H_PX = 1000.0, 400, 300
+K = np.array([[F_PX, 0, W_PX / 2 - 0.5], [0, F_PX, H_PX / 2 - 0.5], [0, 0, 1]])
+R_WC = look_at_R_WC((0.0, 0.0, 100.0), (0.0, 0.0, 0.0), up_W=(0.0, 1.0, 0.0))
+R_W = np.array([0.0, 0.0, 100.0])
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def spread(gray, centre=(0.0, 0.0, 0.0), radius_m=5.0, blur_m=0.2):
+    return shading_spread(gray, np.array(centre), UP, radius_m, K, R_WC, R_W, blur_m)
+
+
+def test_evenly_lit_ground_has_no_spread():
+    assert spread(np.full((H_PX, W_PX), 120.0, np.float32)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_dark_part_of_the_disc_spreads_it_by_its_contrast():
+    """A third of the disc (u < centre - 17 px) at 60 against 100 elsewhere: the 5th
+    percentile is 60, the 95th and the median 100, so the spread is 0.4 (the 0.2 m blur
+    softens only a 1 px band about the edge)."""
+    gray = np.full((H_PX, W_PX), 100.0, np.float32)
+    uu = np.arange(W_PX)[None, :].repeat(H_PX, 0)
+    gray[uu < W_PX / 2 - 0.5 - 17] = 60.0
+    # The share of the disc on the dark side, computed here from the circle's geometry.
+    d = 17.0 / 50.0
+    dark_share = (np.arccos(d) - d * np.sqrt(1 - d * d)) / np.pi
+    assert 0.2 < dark_share < 0.35  # between the 5th percentile and the median
+    assert spread(gray) == pytest.approx(0.4, abs=0.01)
+
+
+def test_the_disc_is_where_the_site_is_and_off_the_image_gives_nan():
+    gray = np.full((H_PX, W_PX), 100.0, np.float32)
+    gray[:, : W_PX // 2] = 50.0  # all dark left of the principal point
+    left, right = (-10.0, 0.0, 0.0), (10.0, 0.0, 0.0)  # 100 px either side (x is image u)
+    u_left = (K @ (R_WC.T @ (np.array(left) - R_W)))[0] / (R_WC.T @ (np.array(left) - R_W))[2]
+    assert u_left < W_PX / 2  # the world-to-image direction the test relies on
+    assert spread(gray, left) == pytest.approx(0.0, abs=1e-6)
+    assert spread(gray, right) == pytest.approx(0.0, abs=1e-6)
+    assert np.isnan(spread(gray, (500.0, 0.0, 0.0)))
+
+
+def test_the_shading_term_enters_j_and_weight_zero_is_the_papers_j(approach):
+    config = HdaConfig(site_finder="quadtree", n_orb_features=4000)
+    assert config.shading_weight == 0.0  # off by default: the paper's J
+    shaded = HdaPipeline(replace(config, shading_weight=1.0)).run(approach)
+    paper = HdaPipeline(config).run(approach)
+    assert shaded.sites and paper.sites
+    for s in shaded.sites:
+        assert s.cost_terms["shading"] >= 0
+        assert s.cost_J == pytest.approx(sum(s.cost_terms.values()))
+    assert all(set(s.cost_terms) == {"area", "slope", "roughness"} for s in paper.sites)
+    # The same site costs the paper's J plus its shading term.
+    by_px = {s.centre_px: s for s in paper.sites}
+    common = [s for s in shaded.sites if s.centre_px in by_px]
+    assert common
+    for s in common:
+        assert s.cost_J == pytest.approx(by_px[s.centre_px].cost_J + s.cost_terms["shading"])
+    twice = HdaPipeline(replace(config, shading_weight=2.0)).run(approach)
+    by_px2 = {s.centre_px: s for s in twice.sites}
+    for s in common:
+        if s.centre_px in by_px2:
+            t = by_px2[s.centre_px].cost_terms["shading"]
+            assert t == pytest.approx(2 * s.cost_terms["shading"])
