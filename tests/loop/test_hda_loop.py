@@ -140,7 +140,7 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
         assert n[detector] >= floor, detector
 
 
-# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 17 / 20,
+# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 16 / 20,
 # with the shading term 17 (2026-12-21).
 PAPER_TOP_SITE_SAFE_OF_20 = {"network": 16, "network_shaded": 16}
 
