@@ -23,14 +23,19 @@ from sim.campaign.store import load_campaign
 
 # --------------------------------------------------------------------------- html
 def _table_html(table) -> str:
-    head = "<tr><th>selector</th><th>runs</th><th>successes</th><th>rate</th><th>95 % Wilson interval</th></tr>"
+    head = (
+        "<tr><th>selector</th><th>runs</th><th>successes</th><th>rate</th>"
+        "<th>95 % Wilson interval</th><th>site truly safe</th><th>95 % Wilson interval</th></tr>"
+    )
     rows = []
     for row in table:
         rate = f"{100 * row['rate']:.1f} %" if row["rate"] is not None else "-"
         rows.append(
             f"<tr><td>{html.escape(str(row['selector']))}</td><td>{row['n']}</td>"
             f"<td>{row['successes']}</td><td>{rate}</td>"
-            f"<td>[{100 * row['low']:.1f} %, {100 * row['high']:.1f} %]</td></tr>"
+            f"<td>[{100 * row['low']:.1f} %, {100 * row['high']:.1f} %]</td>"
+            f"<td>{row['truly_safe']}</td>"
+            f"<td>[{100 * row['safe_low']:.1f} %, {100 * row['safe_high']:.1f} %]</td></tr>"
         )
     return f"<table>{head}{''.join(rows)}</table>"
 
@@ -170,6 +175,9 @@ seed {meta.get("seed")}, {meta["n_runs"]} runs per selector,
 {len(records)} of {planned} records present, {kept} recordings kept.</p>
 <h2>Landing success</h2>
 {_table_html(table)}
+<p>A landing succeeds when the lander stands within the limits on the true terrain under
+its own footprint; a site is truly safe when the whole VFDE disc around it is within the
+slope and hazard-height tolerances in the truth, which is stricter.</p>
 <h2>Failure modes</h2>
 {_failure_table_html(table)}
 {_failure_runs_html(records, selectors, names, out_dir)}

@@ -371,12 +371,22 @@ def format_summary(result: CampaignResult) -> str:
         f" -> {result.out_dir}"
     ]
     name_w = max([10, *(len(row["selector"]) + 2 for row in result.table)])
-    lines.append(f"{'selector':<{name_w}}{'runs':>6}{'success':>9}{'rate':>8}  95% Wilson interval")
+    lines.append(
+        f"{'selector':<{name_w}}{'runs':>6}{'success':>9}{'rate':>8}  95% Wilson interval"
+        "   site truly safe (95% Wilson)"
+    )
     for row in result.table:
         rate = f"{100 * row['rate']:.1f}%" if row["rate"] is not None else "-"
+        wilson = f"[{100 * row['low']:.1f}%, {100 * row['high']:.1f}%]"
+        safe = ""
+        if "truly_safe" in row:
+            safe = (
+                f"   {row['truly_safe']:>4} [{100 * row['safe_low']:.1f}%, "
+                f"{100 * row['safe_high']:.1f}%]"
+            )
         lines.append(
             f"{row['selector']:<{name_w}}{row['n']:>6}{row['successes']:>9}{rate:>8}"
-            f"  [{100 * row['low']:.1f}%, {100 * row['high']:.1f}%]"
+            f"  {wilson:<19}{safe}"
         )
     modes = sorted({m for row in result.table for m in row["failure_counts"]})
     if modes:

@@ -43,9 +43,14 @@ def success_table(records: Iterable[dict], selectors: Iterable[str | None]) -> l
         selectors: the selectors to report, in order.
 
     Returns:
-        Rows ``{selector, n, successes, rate, low, high, failure_counts}``; ``rate`` is
-        None for a selector without records. ``failure_counts`` maps each failure mode to
-        the number of runs that had it (a run can have several).
+        Rows ``{selector, n, successes, rate, low, high, truly_safe, safe_low, safe_high,
+        failure_counts}``; ``rate`` is None for a selector without records.
+        ``truly_safe`` counts the runs whose selected site is safe in the terrain's truth
+        (the summary's ``site.truly_safe``: a whole VFDE within the slope and hazard
+        tolerances, stricter than a landing, which needs only the lander's footprint),
+        with its own 95 % Wilson interval; a run without a summary counts as not safe.
+        ``failure_counts`` maps each failure mode to the number of runs that had it (a run
+        can have several).
     """
     records = list(records)
     rows = []
@@ -54,6 +59,10 @@ def success_table(records: Iterable[dict], selectors: Iterable[str | None]) -> l
         n = len(mine)
         k = sum(1 for r in mine if r.get("success"))
         low, high = wilson_interval(k, n)
+        safe = sum(
+            1 for r in mine if ((r.get("summary") or {}).get("site") or {}).get("truly_safe")
+        )
+        safe_low, safe_high = wilson_interval(safe, n)
         counts = Counter(m for r in mine for m in r.get("failure_modes") or [])
         rows.append(
             {
@@ -63,6 +72,9 @@ def success_table(records: Iterable[dict], selectors: Iterable[str | None]) -> l
                 "rate": k / n if n else None,
                 "low": low,
                 "high": high,
+                "truly_safe": safe,
+                "safe_low": safe_low,
+                "safe_high": safe_high,
                 "failure_counts": dict(sorted(counts.items())),
             }
         )

@@ -59,7 +59,9 @@ def fast_run(spec, run_index=0, out_dir=None, terrain_seed=None, truth=None) -> 
             "selected_m": [0.0, 0.0, 0.0],
             "miss_distance_m": float(miss_m),
             "distance_from_ils_m": 0.0,
-            "truly_safe": success,
+            # Not the same as success (a landing needs only the lander's footprint, and
+            # a landing can fail on a safe site): every third site is not truly safe.
+            "truly_safe": run_index % 3 != 1,
         },
         "hda": {"latency_s": float(latency_s), "frames": 3},
         "guidance": {

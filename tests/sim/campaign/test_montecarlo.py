@@ -152,6 +152,12 @@ def test_six_run_campaign_writes_records_parquet_report_and_summary(spec, tmp_pa
     low, high = wilson_interval(k, 6)
     assert f"[{100 * low:.1f}%, {100 * high:.1f}%]" in text
     assert "ils" in text
+    # The site-truth column: the runs whose summary says the selected site is truly safe.
+    safe = sum(bool(r["summary"]["site"].get("truly_safe")) for r in result.records)
+    (row,) = result.table
+    assert row["truly_safe"] == safe != k  # site truth, not landing success
+    assert (row["safe_low"], row["safe_high"]) == wilson_interval(safe, 6)
+    assert "site truly safe" in text and "site truly safe" in page
 
 
 def test_selectors_fly_the_same_dispersions_and_pair_up(spec, tmp_path):
