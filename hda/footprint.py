@@ -121,6 +121,14 @@ def plane_basis(normal_W):
     return e1, e2
 
 
+def disc_ring_offsets_W(normal_W, radius_m: float, n: int) -> np.ndarray:
+    """(n, 3) offsets from a disc's centre to n evenly spaced points of its rim, in the
+    plane of the normal [m]."""
+    e1, e2 = plane_basis(normal_W)
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return radius_m * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+
+
 def vfde_extent_px(u, v, vfde_m, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0, n_boundary=72):
     """Pixel extent of a VFDE disk of diameter vfde_m on the plane, centred at a pixel.
 
@@ -143,9 +151,7 @@ def vfde_extents_px(uv, vfde_m, K, R_WC, r_W, normal_W=_UP_W, d_m=0.0, n_boundar
     out = np.full((len(c), 2), np.nan)
     if not ok.any():
         return out
-    e1, e2 = plane_basis(normal_W)
-    a = np.linspace(0.0, 2 * np.pi, n_boundary, endpoint=False)
-    offsets = 0.5 * vfde_m * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+    offsets = disc_ring_offsets_W(normal_W, 0.5 * vfde_m, n_boundary)
     rings = (c[ok][:, None, :] + offsets[None]).reshape(-1, 3)
     uv_ring, _ = project(rings, K, R_WC, r_W)
     uv_ring = uv_ring.reshape(-1, n_boundary, 2)

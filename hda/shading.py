@@ -3,18 +3,18 @@
 Under an oblique sun the brightness of regolith follows the local slope of the ground, so
 undulations the structure from motion cannot resolve still show in the image: 0.3 m of
 relief over a 10 m disc tilts the ground by a few degrees, while SfM points scatter about
-0.2 m at 566 m range. Measured 2026-12-21 on `hazardous.yaml` seeds 0 to 39 with the
-network (every ranked site against the footprint truth): 54 of the 57 sites that were not
-truly safe failed on relief (typically 0.32 to 0.36 m), only 13 on a rock over 0.3 m; the
-plane residual and a quadric fit to the SfM points were the same on safe and unsafe sites
-(medians 0.178 / 0.177 m and 0.29 / 0.31 m), the brightness spread defined here was not
-(median 0.298 on safe sites, 0.335 on unsafe ones).
+0.2 m at 566 m range. Measured 2026-12-21 on `hazardous.yaml` seeds 0 to 19 with the
+network, every ranked site against the footprint truth (`pytest --runslow -s
+tests/loop/test_site_failures.py`): 33 of the 36 sites that were not truly safe failed on
+relief (quartiles 0.32 to 0.36 m), 12 on a rock over 0.3 m; the SfM plane residual was
+the same on safe and unsafe sites (medians 0.164 / 0.167 m), the brightness spread
+defined here was not (0.280 / 0.328).
 """
 
 import cv2
 import numpy as np
 
-from hda.footprint import plane_basis, project
+from hda.footprint import disc_ring_offsets_W, project
 
 # Fewer pixels than this inside the disc: no measurement (the term is then 0).
 _MIN_PIXELS = 16
@@ -56,11 +56,7 @@ def shading_spread(
     Returns:
         The spread (>= 0), or NaN where the disc is off the image or too small to measure.
     """
-    e1, e2 = plane_basis(normal_W)
-    th = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
-    ring = np.asarray(centre_W, float) + radius_m * (
-        np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2
-    )
+    ring = np.asarray(centre_W, float) + disc_ring_offsets_W(normal_W, radius_m, 48)
     uv, depth = project(ring, K, R_WC, r_W)
     if not (np.all(depth > 0) and np.all(np.isfinite(uv))):
         return float("nan")

@@ -378,15 +378,12 @@ def format_summary(result: CampaignResult) -> str:
     for row in result.table:
         rate = f"{100 * row['rate']:.1f}%" if row["rate"] is not None else "-"
         wilson = f"[{100 * row['low']:.1f}%, {100 * row['high']:.1f}%]"
-        safe = ""
-        if "truly_safe" in row:
-            safe = (
-                f"   {row['truly_safe']:>4} [{100 * row['safe_low']:.1f}%, "
-                f"{100 * row['safe_high']:.1f}%]"
-            )
+        safe = (
+            f"{row['truly_safe']:>4} [{100 * row['safe_low']:.1f}%, {100 * row['safe_high']:.1f}%]"
+        )
         lines.append(
             f"{row['selector']:<{name_w}}{row['n']:>6}{row['successes']:>9}{rate:>8}"
-            f"  {wilson:<19}{safe}"
+            f"  {wilson:<19}   {safe}"
         )
     modes = sorted({m for row in result.table for m in row["failure_counts"]})
     if modes:

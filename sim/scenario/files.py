@@ -53,9 +53,9 @@ def check_divert_range(spec: ScenarioSpec, file: str, lines: dict | None = None)
         InputError: naming ``hda.max_divert_m``, its reach and the fine terrain's.
     """
     h, t = spec.hda, spec.terrain
-    if h.max_divert_m is None:  # null: the terrain's own reach (`ScenarioSpec.divert_range_m`)
+    if h.max_divert_m is None:  # null: the terrain's own reach (`ScenarioSpec.truth_reach_m`)
         return
-    if h.max_divert_m + h.vfde_m / 2.0 > t.fine_extent_m / 2.0:
+    if h.max_divert_m > spec.truth_reach_m():
         raise InputError(
             file,
             "hda.max_divert_m",

@@ -99,12 +99,15 @@ class ScenarioSpec(StrictSpec):
         SimSpec(), title="Simulation", description="Time step, time limit and recording."
     )
 
+    def truth_reach_m(self) -> float:
+        """The fine terrain's half width less the VFDE's radius: the farthest site centre
+        from the ILS whose footprint the world has truth for (beyond it a landing cannot
+        be judged)."""
+        return self.terrain.fine_extent_m / 2.0 - self.hda.vfde_m / 2.0
+
     def divert_range_m(self) -> float:
-        """The HDA's divert range: ``hda.max_divert_m``, or, when null, the fine terrain's
-        half width less the VFDE's radius (the farthest site centre whose footprint the
-        world has truth for; beyond it a landing cannot be judged)."""
-        reach_m = self.terrain.fine_extent_m / 2.0 - self.hda.vfde_m / 2.0
-        return reach_m if self.hda.max_divert_m is None else self.hda.max_divert_m
+        """The HDA's divert range: ``hda.max_divert_m``, or, when null, `truth_reach_m`."""
+        return self.truth_reach_m() if self.hda.max_divert_m is None else self.hda.max_divert_m
 
     def sha256(self) -> str:
         """Hash of the resolved spec (canonical JSON), to tie results to their scenario."""

@@ -33,6 +33,7 @@ def ranked_sites_against_truth(seed: int) -> list[dict]:
             dict(
                 safe=truth.is_safe(),
                 relief=truth.relief_m > 0.3,
+                relief_m=truth.relief_m,
                 rock=truth.rock_max_height_m > 0.3,
                 roughness_rms_m=s.roughness_rms_m,
                 shading=s.cost_terms["shading"] * SHADING_REF,
@@ -52,10 +53,12 @@ def test_unsafe_ranked_sites_fail_on_relief_that_shading_sees_and_sfm_does_not()
         return float(np.nanmedian([s[key] for s in group]))
 
     n_relief = sum(s["relief"] for s in unsafe)
+    relief_q_m = np.percentile([s["relief_m"] for s in unsafe if s["relief"]], (25, 75))
     n_rock = sum(s["rock"] for s in unsafe)
     print(
         f"\n{len(sites)} ranked sites, {len(unsafe)} not truly safe: {n_relief} on relief "
-        f"over 0.3 m, {n_rock} on a rock over 0.3 m; median SfM RMS residual safe "
+        f"over 0.3 m (quartiles {relief_q_m[0]:.2f} to {relief_q_m[1]:.2f} m), {n_rock} on a "
+        f"rock over 0.3 m; median SfM RMS residual safe "
         f"{median(safe, 'roughness_rms_m'):.3f} / unsafe {median(unsafe, 'roughness_rms_m'):.3f}"
         f" m; median shading spread safe {median(safe, 'shading'):.3f} / unsafe "
         f"{median(unsafe, 'shading'):.3f}"

@@ -438,6 +438,7 @@ def test_summary_table_columns_fit_long_selector_names():
     from sim.campaign.run import CampaignResult
 
     row = {"n": 30, "successes": 30, "rate": 1.0, "low": 0.886, "high": 1.0}
+    row |= {"truly_safe": 30, "safe_low": 0.886, "safe_high": 1.0}
     result = CampaignResult(
         scenario_name="s",
         n_runs=30,
