@@ -6,16 +6,23 @@ site measures the HDA has (the SfM plane residual, the shading spread) are compa
 safe and unsafe sites. README ("Why top sites fail") quotes what this prints.
 """
 
+import math
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
+from hda import labels as L
 from hda.pipeline import HdaPipeline
 from hda.shading import SHADING_REF
 from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
+from sim.seeding import run_streams
 from sim.selectors import HdaSelector
+from sim.world.labels import TruthLabeller
+from sim.world.terrain import build_terrain
+from sim.world.truth import safety_map as truth_safety_map
 
 
 def ranked_sites_against_truth(seed: int) -> list[dict]:
@@ -65,3 +72,60 @@ def test_unsafe_ranked_sites_fail_on_relief_that_shading_sees_and_sfm_does_not()
     )
     assert n_relief >= 0.8 * len(unsafe)  # relief, far more than rocks, fails them
     assert median(unsafe, "shading") > median(safe, "shading")
+
+
+def label_clear_sites_against_truth(seed: int) -> dict:
+    """Perfect perception's ceiling on one `hazardous.yaml` terrain: every fine-grid node
+    that the truth labels call a clear site centre (no labelled hazard within the VFDE
+    radius plus the safety margin, as the strict pass's mask sees it), held against the
+    safety map; the failures split into relief of the bare ground and what the small,
+    unlabelled rocks add to it."""
+    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
+    terrain = build_terrain(spec.terrain, run_streams(spec.seed, 0, None).terrain)
+    p = terrain.fine.posting_m
+    config = HdaSelector.pipeline_config(spec)
+    # Independent of the pipeline's mask code: a disc of nodes by its own offsets.
+    r = (config.vfde_m / 2 + config.safety_margin_m) / p
+    k = int(np.floor(r))
+    di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+    disc = ((di**2 + dj**2) <= r**2).astype(np.uint8)
+    hazard = TruthLabeller.for_scenario(terrain, spec).raster != L.SAFE
+    clear_all = cv2.dilate(hazard.astype(np.uint8), disc, borderValue=1) == 0
+    top = terrain.safety_map(spacing_m=p)
+    # The safety map's centres are the nodes at least VFDE/2 inside the grid.
+    rc = round((terrain.fine.nx - top.safe.shape[1]) / 2)
+    clear = clear_all[rc:-rc, rc:-rc]
+    none = np.zeros(terrain.fine.z_m.shape, bool)
+    bare = truth_safety_map(terrain.bare, np.zeros(none.shape), none, spacing_m=p)
+    failed = clear & ~top.safe
+    return dict(
+        n_clear=int(clear.sum()),
+        n_failed=int(failed.sum()),
+        n_failed_bare=int((failed & ~bare.safe).sum()),
+        n_failed_steep=int((failed & (top.slope_deg > config.max_slope_deg)).sum()),
+        median_bare_relief_m=float(np.median(bare.hazard_height_m)),
+    )
+
+
+@pytest.mark.slow
+def test_perfect_perception_clear_sites_are_truly_safe_nine_times_in_ten():
+    """The ceiling that README's "Why top sites fail" quotes: ground that the truth labels
+    call clear is truly safe about nine times in ten, and what fails it is relief (of the
+    bare ground, or what small rocks below the label height add to it), not slope. A
+    detector as good as the labels can not make the top site safer than that."""
+    runs = [label_clear_sites_against_truth(k) for k in range(8)]
+    n = {key: sum(r[key] for r in runs) for key in runs[0] if key.startswith("n_")}
+    bare_relief_m = np.median([r["median_bare_relief_m"] for r in runs])
+    precision = 1 - n["n_failed"] / n["n_clear"]
+    # The chance of >= 19 of 20 top sites safe if each is safe with that probability.
+    p19 = sum(math.comb(20, j) * precision**j * (1 - precision) ** (20 - j) for j in (19, 20))
+    print(
+        f"\nlabel-clear site centres on hazardous.yaml seeds 0-7: {n['n_clear']}, truly safe "
+        f"{precision:.3f}; of the {n['n_failed']} unsafe, {n['n_failed_bare']} fail on the "
+        f"bare ground's relief already, {n['n_failed_steep']} on slope; P(>= 19 of 20 safe) "
+        f"at that rate {p19:.2f}; median bare relief of a 10 m disc {bare_relief_m:.2f} m"
+    )
+    assert n["n_clear"] > 1000
+    assert 0.85 <= precision < 0.95  # the issue's 19 / 20 asks for more than the labels give
+    assert n["n_failed_steep"] <= 0.05 * n["n_failed"]  # relief, not slope
+    assert n["n_failed_bare"] >= 0.3 * n["n_failed"]  # the ground itself, not only rocks
