@@ -1,7 +1,7 @@
 """Ship a trained hazard model: every number of the model card from one command.
 
     lander ship-model --run RUN_DIR --data DATA_DIR [--full-res-data DIR]
-        [--notes NOTES.md] [--safe-bias B] [--latency] [--dest hda/models]
+        [--notes NOTES.md] [--safe-bias B] [--latency] [--loop-seeds N] [--dest hda/models]
 
 (here in `sim`, not in `hda.train`, because it renders the fixed evaluation set.)
 
@@ -22,7 +22,10 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
    model measures there;
 6. with ``--latency``, times the network against the paper's architecture
    (`hda.train.latency.bench_network`; run it on an otherwise idle machine);
-7. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
+7. with ``--loop-seeds N``, counts the runs whose top site is truly safe with the model
+   and with the truth labels on the scenarios of `sim.top_site.TOP_SITE_SCENARIOS`, seeds
+   0 to N - 1 (the issue's figure: N = 20; about 15 min on 2 cores);
+8. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
 """
 
 from __future__ import annotations
@@ -117,6 +120,7 @@ def ship(
     threads=1,
     log=print,
     safe_bias=None,
+    loop_seeds=0,
 ) -> dict:
     """Copy, calibrate, evaluate and document a trained model (see the module docstring).
 
@@ -155,6 +159,10 @@ def ship(
         record["latency"] = {
             f"threads_{t}": bench_network(model, 1024, 768, threads=t) for t in (2, 1)
         }
+    if loop_seeds:
+        from sim.top_site import loop_figures
+
+        record["loop"] = loop_figures(model, loop_seeds, log=log)
     if notes:
         record["notes"] = Path(notes).read_text()
     record["shipped_by"] = (
@@ -166,6 +174,7 @@ def ship(
         )
         + (f" --safe-bias {safe_bias}" if safe_bias is not None else "")
         + (" --latency" if latency else "")
+        + (f" --loop-seeds {loop_seeds}" if loop_seeds else "")
     )
     write_card(dest, model, record, metrics)
     log(f"card written: {dest / 'MODEL_CARD.md'}")

@@ -412,6 +412,8 @@ Clear-site metrics: a pixel is a clear site when the 10 m VFDE disc centred ther
 at the frame centre) holds only safe pixels; precision is how often a site the detector
 calls clear is clear in the truth labels.
 """
+    if "loop" in record:
+        md += loop_section(record["loop"])
     for key, title in (
         ("input_policy", "Input policy"),
         ("latency", "Latency"),
@@ -423,6 +425,18 @@ calls clear is clear in the truth labels.
             md += f"\n## {title}\n{body}\n"
     (card_dir / "MODEL_CARD.md").write_text(md)
     return card_dir / "MODEL_CARD.md"
+
+
+def loop_section(loop: dict) -> str:
+    """The card's table of top sites truly safe in the loop (`sim.top_site.loop_figures`)."""
+    rows = "\n".join(
+        f"| `{name}` | {v.get('network')}/{v['of']} | {v.get('labels')}/{v['of']} |"
+        for name, v in loop["scenarios"].items()
+    )
+    return (
+        f"\n## In the loop\nSeeds {loop['seeds']}; {loop['what']}.\n\n"
+        f"| scenario | this model | truth labels |\n| --- | --- | --- |\n{rows}\n"
+    )
 
 
 def card_figures(m: dict) -> dict:

@@ -405,6 +405,10 @@ def _check_ship_inputs(args) -> None:
     ):
         if not path.is_file():
             raise InputError(str(path), opt, f"not found ({what})")
+    if args.loop_seeds < 0:
+        raise InputError(
+            "lander ship-model", "--loop-seeds", f"must be >= 0, got {args.loop_seeds}"
+        )
     if args.full_res_data and not (Path(args.full_res_data) / "splits.json").is_file():
         raise InputError(args.full_res_data, "--full-res-data", "not a `lander dataset` folder")
     if args.safe_bias is not None and not any(abs(args.safe_bias - b) < 1e-9 for b in SAFE_BIASES):
@@ -437,6 +441,7 @@ def cmd_ship_model(args) -> int:
         args.latency,
         args.threads,
         safe_bias=args.safe_bias,
+        loop_seeds=args.loop_seeds,
     )
     return EXIT_OK
 
@@ -463,6 +468,13 @@ def _add_ship_model_parser(sub) -> None:
         help="fix the operating point (a bias of the validation curve) instead of the rule's",
     )
     ap.add_argument("--latency", action="store_true", help="time the network (idle machine)")
+    ap.add_argument(
+        "--loop-seeds",
+        type=int,
+        default=0,
+        help="count top sites truly safe in the loop over this many seeds of each top-site "
+        "scenario, network beside truth labels (20: the issue's figure; 0: skip)",
+    )
     ap.add_argument("--threads", type=int, default=1, help="onnxruntime threads for evaluation")
     ap.set_defaults(func=cmd_ship_model)
 

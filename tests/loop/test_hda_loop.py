@@ -1,7 +1,5 @@
 """The HDA pipeline on rendered frames against the terrain's truth, and in the loop."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
@@ -11,7 +9,7 @@ from sim.harness.recording import HDA_DETECTIONS, HDA_MASK
 from sim.harness.replay import check_recording, read_entities
 from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
-from sim.selectors import HdaSelector
+from sim.top_site import top_site_truly_safe
 from tests.loop.conftest import fly
 
 
@@ -82,27 +80,6 @@ NETWORK_TOP_SITE_SAFE_OF_20 = 14  # measured 15 (14 before the second looks)
 SHADED_TOP_SITE_SAFE_OF_20 = 16  # measured 17 (2026-12-21), the paper's J 15
 LABELS_TOP_SITE_SAFE_OF_20 = 17  # measured 18 (14 before the second looks)
 LABELS_LANDED_OF_10 = 7  # measured 8
-
-
-def top_site_truly_safe(
-    seed: int, *variants, scenario: str = "scenarios/hazardous.yaml"
-) -> dict[str, bool]:
-    """Per variant: is the pipeline's top site (the scenario's HDA settings, second looks
-    included) safe in the truth: a VFDE disc within the slope and hazard tolerances?
-
-    A variant is a detector name, or (name, HdaConfig changes)."""
-    spec = load_scenario(scenario, [f"seed={seed}"])
-    frames, built = render_imaging_window(spec)
-    out = {}
-    for variant in variants:
-        name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant
-        config = replace(HdaSelector.pipeline_config(spec), **changes)
-        res = HdaPipeline(config).run(frames)
-        c = res.sites[0].centre_W if res.sites else None
-        out[name] = c is not None and bool(
-            built.terrain.footprint(c[0], c[1], radius_m=5.0).is_safe()
-        )
-    return out
 
 
 # The shading term in J (`hda.shading`, off by default), beside the paper's J.

@@ -82,3 +82,34 @@ def test_a_bias_off_the_calibration_curve_is_refused_before_anything_is_written(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--safe-bias" in err and "0.3" in err
     assert not dest.exists()
+
+
+def test_loop_figures_count_top_sites_and_the_card_shows_them(tmp_path):
+    from hda.train.evaluate import loop_section
+    from sim.top_site import loop_figures, top_site_truly_safe
+
+    run = _trained_run(tmp_path)
+    model = run / "hazard_mnv2.onnx"
+    small = ("camera.width_px=320", "camera.height_px=240")
+    loop = loop_figures(model, 1, scenarios=("scenarios/hazardous.yaml",), overrides=small)
+
+    counts = loop["scenarios"]["scenarios/hazardous.yaml"]
+    assert loop["seeds"] == "0-0" and counts["of"] == 1
+    # The truth labels' count is the truth's verdict on their top site for seed 0.
+    labels = top_site_truly_safe(0, "labels", scenario="scenarios/hazardous.yaml", overrides=small)
+    assert counts["labels"] == int(labels["labels"])
+    assert counts["network"] in (0, 1)
+    text = loop_section(loop)  # what write_card adds to MODEL_CARD.md
+    assert "## In the loop" in text
+    row = f"| `scenarios/hazardous.yaml` | {counts['network']}/1 | {counts['labels']}/1 |"
+    assert row in text
+
+
+def test_negative_loop_seeds_are_refused_in_one_line(tmp_path, capsys):
+    run = _trained_run(tmp_path)
+    dest = tmp_path / "models"
+    argv = ["ship-model", "--run", str(run), "--data", str(tmp_path / "ds"), "--dest", str(dest)]
+    assert main(argv + ["--loop-seeds", "-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--loop-seeds" in err
+    assert not dest.exists()
