@@ -12,6 +12,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from hda.pipeline import HdaPipeline
+from sim.harness.window import render_imaging_window
+from sim.scenario import load_scenario
+from sim.selectors import HdaSelector
+
 # The scenarios whose top sites the targets count (README, "the paper's system").
 TOP_SITE_SCENARIOS = ("scenarios/hazardous.yaml", "scenarios/low_sun.yaml", "scenarios/paper.yaml")
 
@@ -27,11 +32,6 @@ def top_site_truly_safe(
         scenario: the scenario file.
         overrides: more ``key=value`` scenario overrides (like `--set`).
     """
-    from hda.pipeline import HdaPipeline
-    from sim.harness.window import render_imaging_window
-    from sim.scenario import load_scenario
-    from sim.selectors import HdaSelector
-
     spec = load_scenario(scenario, [f"seed={seed}", *overrides])
     frames, built = render_imaging_window(spec)
     out = {}

@@ -430,7 +430,7 @@ calls clear is clear in the truth labels.
 def loop_section(loop: dict) -> str:
     """The card's table of top sites truly safe in the loop (`sim.top_site.loop_figures`)."""
     rows = "\n".join(
-        f"| `{name}` | {v.get('network')}/{v['of']} | {v.get('labels')}/{v['of']} |"
+        f"| `{name}` | {v['network']}/{v['of']} | {v['labels']}/{v['of']} |"
         for name, v in loop["scenarios"].items()
     )
     return (

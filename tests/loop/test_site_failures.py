@@ -93,8 +93,9 @@ def label_clear_sites_against_truth(seed: int) -> dict:
     clear_all = cv2.dilate(hazard.astype(np.uint8), disc, borderValue=1) == 0
     top = terrain.safety_map(spacing_m=p)
     # The safety map's centres are the nodes at least VFDE/2 inside the grid.
-    rc = round((terrain.fine.nx - top.safe.shape[1]) / 2)
-    clear = clear_all[rc:-rc, rc:-rc]
+    ri = round((terrain.fine.ny - top.safe.shape[0]) / 2)
+    rj = round((terrain.fine.nx - top.safe.shape[1]) / 2)
+    clear = clear_all[ri:-ri, rj:-rj]
     none = np.zeros(terrain.fine.z_m.shape, bool)
     bare = truth_safety_map(terrain.bare, np.zeros(none.shape), none, spacing_m=p)
     failed = clear & ~top.safe

@@ -106,7 +106,11 @@ def test_loop_figures_count_top_sites_and_the_card_shows_them(tmp_path):
 
 
 def test_negative_loop_seeds_are_refused_in_one_line(tmp_path, capsys):
-    run = _trained_run(tmp_path)
+    _tiny_dataset(tmp_path / "ds", n_test=1)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model_card.json").write_text("{}")
+    (run / "hazard_mnv2.onnx").write_bytes(b"")
     dest = tmp_path / "models"
     argv = ["ship-model", "--run", str(run), "--data", str(tmp_path / "ds"), "--dest", str(dest)]
     assert main(argv + ["--loop-seeds", "-1"]) == 2
