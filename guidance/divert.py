@@ -88,6 +88,14 @@ class PlannerConfig:
             sites up to 400 m from the ILS, two approach states) the warm solves that
             converged took 12 to 43 iterations, most 12 to 19 (cold: 36 to 69 in two
             runs); 2 of the 28 stop at the cap.
+        warm_max_iter: iteration cap of a re-plan's warm solve (barrier at 1e-8). One
+            that stops there is solved again from the same start at the reachability
+            solver's barrier (1e-4), then cold. Most re-plans take 3 to 10 iterations,
+            but where a small deviation moves the optimum to another throttle structure
+            (a coast-then-full-thrust plan that must become full-min-full: `nominal.yaml`
+            near t = 27 s) the warm solve took 105 to 139 iterations (0.22 to 0.25 s)
+            against 20 (23 ms) from mu = 1e-4, to the same plan (propellant within 1e-5
+            kg, tf within 1 ms).
     """
 
     n_nodes: int = 30
@@ -100,6 +108,7 @@ class PlannerConfig:
     first_stage_max_iter: int = 100
     tf_search_tries: int = 3
     reach_max_iter: int = 50
+    warm_max_iter: int = 25
 
 
 def _rk4(f, x, u, dt):
@@ -190,6 +199,7 @@ def _make_solvers(nlp: dict, cfg: PlannerConfig):
             "ipopt.warm_start_mult_bound_push": 1e-8,
             "ipopt.constr_viol_tol": 1e-8,
             "ipopt.nlp_scaling_method": "none",
+            "ipopt.max_iter": min(cfg.warm_max_iter, cfg.max_iter),
         }
     )
     first = dict(base)
@@ -676,6 +686,8 @@ class DivertPlanner:
         if warm is not None:
             w0, lam_x0, lam_g0 = warm
             sol, status = self._run(self._solver_warm, w0, p, lbg, ubg, lam_x0, lam_g0)
+            if sol is None:  # the optimum moved: the same start at a higher barrier
+                sol, status = self._run(self._solver_reach, w0, p, lbg, ubg, lam_x0, lam_g0)
             if sol is None:  # a bad warm start must not cost the plan: retry cold
                 sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
         else:

@@ -3,12 +3,15 @@ wall time, which moves with the machine's load): warm re-plans, the shifted warm
 the first stage's iteration cap and the final-time search on the Mars case of Acikmese
 and Ploen (2007)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import ILS_COM_W, make_state
 
 from guidance.bench import plan_state_at as _along
 from guidance.divert import DivertPlanner, PlannerConfig, _rk4, plan_is_valid
+from guidance.vehicle import VehicleParams
 
 # Measured on the bench's 159 re-plans: 3 to 10 iterations, mean 4.8 (15 before the
 # warm solver started at mu = 1e-8 from a shifted, impulse-preserving guess).
@@ -117,3 +120,52 @@ def test_mars_case_propellant_matches_the_convex_reference(mars):
     ref = reference.solve(start.r_W, start.v_W, start.mass_kg, MARS_TARGET_W, plan.tf_s)
     assert ref["status"] == "optimal"
     assert abs(plan.propellant_kg / ref["propellant_kg"] - 1.0) <= 0.005
+
+
+# Two states half a second apart from a nominal.yaml flight (the closed loop near t = 27 s,
+# planning vehicle: 85 % of the thrust, so the minimum throttle is 0.3 / 0.85, and a
+# 25 deg tilt limit): the plan
+# from the first coasts at minimum throttle, then burns at full thrust; a deviation of
+# 0.13 m/s at the second moves the optimum to full-min-full thrust, 1.3 s longer.
+_JUMP_STATES = (
+    (26.64, (-88.30692405361027, 39.25818006551566, 185.96785500799317),
+     (16.76491720701244, -2.5979005301139892, -12.004640022053866), 987.1237182867626),
+    (27.14, (-79.96325047755455, 37.929280845285994, 179.9291317721168),
+     (16.594903505151134, -2.7129638926312043, -12.149782389116748), 986.914097053682),
+)  # fmt: skip
+_JUMP_TARGET_W = np.array([75.47941086764166, 5.612046220227214, 1.3104318555327723])
+
+
+def _jump_planner(**config) -> DivertPlanner:
+    v = VehicleParams()
+    v = replace(
+        v, thrust_max_N=0.85 * v.thrust_max_N, throttle_min=v.throttle_min / 0.85, max_tilt_deg=25.0
+    )
+    planner = DivertPlanner(v, PlannerConfig(**config))
+    t, r, vel, m = _JUMP_STATES[0]
+    assert planner.solve(make_state(np.array(r), np.array(vel), m, t), _JUMP_TARGET_W).ok
+    return planner
+
+
+def test_a_warm_re_plan_whose_optimum_moves_is_capped_and_solved_again_at_a_higher_barrier():
+    """Uncapped, the warm solve crawls to the new optimum at mu = 1e-8 (86 iterations);
+    capped at `warm_max_iter` it is solved again from the same start at mu = 1e-4 (20
+    more), to the cold solve's plan."""
+    t, r, vel, m = _JUMP_STATES[1]
+    state = make_state(np.array(r), np.array(vel), m, t)
+    uncapped = _jump_planner(warm_max_iter=300)
+    slow = uncapped.solve(state, _JUMP_TARGET_W)
+    assert slow.status == "optimal" and uncapped.ipopt_runs == 1
+    assert uncapped.iterations > 50  # the case does exercise the cap
+
+    planner = _jump_planner()
+    cap = planner.config.warm_max_iter
+    plan = planner.solve(state, _JUMP_TARGET_W)
+    assert plan.status == "optimal", plan.message
+    assert planner.ipopt_runs == 2  # the capped warm run, then the higher barrier's
+    assert cap < planner.iterations <= cap + planner.config.reach_max_iter
+    assert planner.iterations < uncapped.iterations
+    cold = planner.solve(state, _JUMP_TARGET_W, warm_start=False)
+    assert plan.propellant_kg == pytest.approx(cold.propellant_kg, abs=1e-6)
+    assert plan.tf_s == pytest.approx(cold.tf_s, abs=1e-3)
+    assert plan.propellant_kg == pytest.approx(slow.propellant_kg, abs=1e-6)
