@@ -93,9 +93,9 @@ class PlannerConfig:
             solver's barrier (1e-4), then cold. Most re-plans take 3 to 10 iterations,
             but where a small deviation moves the optimum to another throttle structure
             (a coast-then-full-thrust plan that must become full-min-full: `nominal.yaml`
-            near t = 27 s) the warm solve took 105 to 139 iterations (0.22 to 0.25 s)
-            against 20 (23 ms) from mu = 1e-4, to the same plan (propellant within 1e-5
-            kg, tf within 1 ms).
+            near t = 27 s) the warm solve took 86 to 139 iterations (0.22 to 0.25 s in
+            the loop) against 20 (23 ms) from mu = 1e-4, to the same plan (propellant
+            within 1e-5 kg, tf within 1 ms). G-FOLD's step 2 and a cold solve's exact stage go the same way.
     """
 
     n_nodes: int = 30
@@ -527,7 +527,7 @@ class DivertPlanner:
         X, U, _ = self._unpack(w)
         lossless = np.all(np.linalg.norm(U[:, 0:3], axis=1) >= U[:, 3] * (1.0 - 1e-6))
         if lossless:
-            sol, status = self._run(self._solver_warm, w, p, lbg, ubg, sol["lam_x"], sol["lam_g"])
+            sol, status = self._run_warm(w, p, lbg, ubg, sol["lam_x"], sol["lam_g"])
             return sol, note + status
         # Lossy: project the thrust onto |T| = Gamma and re-solve the exact problem.
         scale = U[:, 3] / np.maximum(np.linalg.norm(U[:, 0:3], axis=1), 1e-9)
@@ -567,6 +567,15 @@ class DivertPlanner:
                 return sol, f"tf search from {tf_s:.1f} s: {status}"
             tf_s = 0.5 * (tf_s + cfg.tf_max_s)
         return None, f"first stage: {first_status}; tf search: {status}"
+
+    def _run_warm(self, w0, p, lbg, ubg, lam_x0, lam_g0):
+        """The warm solver from (w0, multipliers); where it stops at its iteration cap
+        (the optimum moved), the same start again at the higher barrier of the
+        reachability solver (`PlannerConfig.warm_max_iter`)."""
+        sol, status = self._run(self._solver_warm, w0, p, lbg, ubg, lam_x0, lam_g0)
+        if sol is None:
+            sol, status = self._run(self._solver_reach, w0, p, lbg, ubg, lam_x0, lam_g0)
+        return sol, status
 
     def _run(self, solver, w0, p, lbg, ubg, lam_x0=None, lam_g0=None, lbx=None, ubx=None):
         if time.perf_counter() - self._solve_t0 > self.config.max_solve_s:
@@ -685,9 +694,7 @@ class DivertPlanner:
         warm = self._shifted_guess(x0, state.t_s) if warm_start else None
         if warm is not None:
             w0, lam_x0, lam_g0 = warm
-            sol, status = self._run(self._solver_warm, w0, p, lbg, ubg, lam_x0, lam_g0)
-            if sol is None:  # the optimum moved: the same start at a higher barrier
-                sol, status = self._run(self._solver_reach, w0, p, lbg, ubg, lam_x0, lam_g0)
+            sol, status = self._run_warm(w0, p, lbg, ubg, lam_x0, lam_g0)
             if sol is None:  # a bad warm start must not cost the plan: retry cold
                 sol, status = self._run_cold(x0, gate_W, p, lbg, ubg)
         else:
@@ -727,14 +734,8 @@ class DivertPlanner:
 
         # G-FOLD step 2: minimum propellant to the nearest reachable point.
         p2 = np.concatenate([x0, landing_W, [1.0, 0.0]])
-        sol2, status2 = self._run(
-            self._solver_warm,
-            np.array(sol1["x"]).ravel(),
-            p2,
-            lbg,
-            ubg,
-            sol1["lam_x"],
-            sol1["lam_g"],
+        sol2, status2 = self._run_warm(
+            np.array(sol1["x"]).ravel(), p2, lbg, ubg, sol1["lam_x"], sol1["lam_g"]
         )
         if sol2 is None:
             sol2, status2 = sol1, f"step 2 failed ({status2}), step-1 plan kept"
