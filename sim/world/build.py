@@ -45,7 +45,7 @@ def build(
     t1 = time.perf_counter()
     world = compile_world(spec, terrain)
     t2 = time.perf_counter()
-    cam = Camera(world) if camera else None
+    cam = Camera(world, textures=False) if camera else None
     t3 = time.perf_counter()
     try:
         # The texture is part of the terrain's look: it draws from the terrain stream

@@ -125,9 +125,14 @@ class Camera:
     Each shot is two passes at most: RGB (the lit scene, shadows baked into the
     texture) and, for the truth, one segmentation pass whose depth buffer is the depth
     image (mujoco.Renderer draws the same flat-colour scene twice for the two).
+
+    Args:
+        world: the compiled world.
+        textures: upload the model's textures now; False when they are not painted yet
+            (the caller paints them, then calls `upload_textures` before any frame).
     """
 
-    def __init__(self, world: World):
+    def __init__(self, world: World, textures: bool = True):
         self.world = world
         cam = world.spec.camera
         self.width_px, self.height_px = cam.width_px, cam.height_px
@@ -149,6 +154,8 @@ class Camera:
         # Most of the creation is this upload; it releases the GIL, so it runs while the
         # caller goes on, and every render queues behind it.
         self._thread.submit(_FIRST, self._upload_heightfields)
+        if textures:
+            self.upload_textures()
 
     def shoot(
         self, data: mujoco.MjData, t_s: float, truth: bool = True, then: Callable | None = None
@@ -195,7 +202,7 @@ class Camera:
         self._thread.release(_AFTER)
 
     def upload_textures(self) -> None:
-        """Upload the model's textures again (after painting them), before any frame."""
+        """Upload the model's textures (after painting them), before any frame."""
         self._thread.submit(_FIRST, self._upload_textures)
 
     def close(self) -> None:
@@ -216,14 +223,21 @@ class Camera:
         self._gl_context = mujoco.GLContext(self.width_px, self.height_px)
         self._gl_context.make_current()
         # MjrContext holds the GIL while it uploads: create it with every heightfield
-        # cut to 2 x 2 (the caller waits, so nothing else reads the model meanwhile)
-        # and upload the real ones after, in `_upload_heightfields`, which releases it.
+        # cut to 2 x 2 and every texture to 1 x 1 (the caller waits, so nothing else
+        # reads the model meanwhile) and upload the real ones after, the heightfields in
+        # `_upload_heightfields`, which releases the GIL, the textures in
+        # `_upload_textures` (0.11 to 0.13 s of the creation was the textures' upload,
+        # against about 0.02 s for mjr_uploadTexture, whose pixels the frames have always
+        # used where the camera was made before the painting).
         nrow, ncol = model.hfield_nrow.copy(), model.hfield_ncol.copy()
+        width, height = model.tex_width.copy(), model.tex_height.copy()
         model.hfield_nrow[:], model.hfield_ncol[:] = 2, 2
+        model.tex_width[:], model.tex_height[:] = 1, 1
         try:
             self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         finally:
             model.hfield_nrow[:], model.hfield_ncol[:] = nrow, ncol
+            model.tex_width[:], model.tex_height[:] = width, height
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
         self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
 

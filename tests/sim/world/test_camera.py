@@ -155,21 +155,28 @@ def _renderer_passes(built, data):
 
 
 def test_camera_thread_gives_mujoco_renderers_pixels_from_one_truth_pass():
-    """The render thread's heightfields uploaded after the context, its textures after
-    painting (build(camera=True)), and depth and ids read from one segmentation pass:
-    bit for bit what mujoco.Renderer gives with three passes on a plain build."""
+    """The render thread's context made with 2 x 2 heightfields and 1 x 1 textures, the
+    real ones uploaded after (by build(camera=True) after painting, or at once on a
+    painted world), and depth and ids read from one segmentation pass: bit for bit what
+    mujoco.Renderer gives with three passes on a plain build."""
     spec = small_spec("camera.width_px=320", "camera.height_px=240")
     ref_built = build(spec)
     rgb, depth, seg = _renderer_passes(ref_built, Physics(ref_built.world).data)
     built = build(spec, camera=True)
+    painted = Camera(ref_built.world)
     try:
-        frame = built.camera.render(Physics(built.world).data, 0.0)
+        frames = [
+            built.camera.render(Physics(built.world).data, 0.0),
+            painted.render(Physics(ref_built.world).data, 0.0),
+        ]
     finally:
         built.camera.close()
+        painted.close()
     assert rgb.std() > 5 and (seg >= 0).mean() > 0.5  # a textured scene, mostly terrain
-    np.testing.assert_array_equal(frame.rgb, rgb)
-    np.testing.assert_array_equal(frame.depth_m, depth)
-    np.testing.assert_array_equal(frame.seg_geom, seg)
+    for frame in frames:
+        np.testing.assert_array_equal(frame.rgb, rgb)
+        np.testing.assert_array_equal(frame.depth_m, depth)
+        np.testing.assert_array_equal(frame.seg_geom, seg)
 
 
 def test_camera_shoots_while_the_caller_steps_on_and_holds_truth_until_released():
