@@ -92,26 +92,6 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-class NullRecorder:
-    """Records nothing (recording disabled)."""
-
-    def log_static(self, *a, **k):
-        """No-op."""
-
-    def log_frame(self, *a, **k):
-        """No-op."""
-
-    def log_selection(self, *a, **k):
-        """No-op."""
-
-    def log_state(self, *a, **k):
-        """No-op."""
-
-    def close(self) -> Path | None:
-        """No-op."""
-        return None
-
-
 class Recorder:
     """Writes one run's recording to ``path`` (atomically, at `close`).
 

@@ -20,7 +20,6 @@ from sim.harness.link import HdaLink
 from sim.harness.loop import FlightResult, fly
 from sim.harness.navigation import Navigation
 from sim.harness.pilot import Pilot
-from sim.harness.recording import NullRecorder, Recorder
 from sim.harness.sensors import CameraSensor, camera_mount
 from sim.harness.summary import ErrorSummary, summarise
 from sim.harness.task import LandingTask
@@ -145,6 +144,26 @@ def make_controller(spec: ScenarioSpec) -> Controller:
     )
 
 
+class NullRecorder:
+    """Records nothing (recording disabled)."""
+
+    def log_static(self, *a, **k):
+        """No-op."""
+
+    def log_frame(self, *a, **k):
+        """No-op."""
+
+    def log_selection(self, *a, **k):
+        """No-op."""
+
+    def log_state(self, *a, **k):
+        """No-op."""
+
+    def close(self) -> Path | None:
+        """No-op."""
+        return None
+
+
 def _fly_recorded(
     spec, run_index, out_dir, built, physics, navigation, camera, selector, controller
 ) -> tuple[FlightResult, float]:
@@ -156,6 +175,10 @@ def _fly_recorded(
     recorder = NullRecorder()
     try:
         if out_dir is not None:
+            # Imported here: rerun takes 0.4 to 0.7 s to import, which only a recorded run
+            # pays, and by now the camera's heightfield upload runs beside it.
+            from sim.harness.recording import Recorder
+
             Path(out_dir).mkdir(parents=True, exist_ok=True)
             recorder = Recorder(
                 Path(out_dir) / "run.rrd",
@@ -177,7 +200,7 @@ def _fly_recorded(
         recorder.close()
         return result, time.perf_counter() - t0
     except BaseException:
-        if isinstance(recorder, Recorder):
+        if not isinstance(recorder, NullRecorder):
             recorder.abort()
         raise
 

@@ -51,7 +51,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
 from sim.scenario import DemSpec
 
@@ -450,6 +449,8 @@ def fill_holes(z_m: np.ndarray, invalid: np.ndarray) -> np.ndarray:
     Returns:
         A float64 copy with no holes.
     """
+    from scipy import ndimage  # here: 0.2 to 0.4 s to import, and only DEMs need it
+
     z = np.array(z_m, dtype=np.float64)
     if invalid.any():
         _, (ri, ci) = ndimage.distance_transform_edt(invalid, return_indices=True)

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from sim.scenario import TerrainSpec
 from sim.world.dem import DemHeader, load_dem_window
@@ -103,6 +102,10 @@ def _resample(
 ) -> np.ndarray:
     """``src`` (flipped DEM rows) at the grid's nodes: a spline of ``order``, after an
     anti-alias Gaussian when the grid's posting is coarser than the DEM's."""
+    # Imported here: scipy.ndimage takes 0.2 to 0.4 s to import, on the start-up of every
+    # run (campaign workers start a process per run), and only DEM terrains need it.
+    from scipy import ndimage
+
     sigma_px = 0.5 * g.posting_m / posting_dem_m
     if sigma_px > 0.75:  # anti-alias before going to a coarser posting
         src = ndimage.gaussian_filter(src, sigma_px, mode="nearest")
