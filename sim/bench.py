@@ -210,7 +210,9 @@ def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     """Wall time of one run split into its stages, recorded (as `lander run`) and not
     (as campaigns with ``--record none``: no truth labels, RGB frames only); physics
     real-time factor. With ``repeats`` > 1 each flies that many times, in turns, and the
-    table is the run of median total (the machine's speed drifts between runs)."""
+    table is the run of median total (the machine's speed drifts between runs). Then
+    ``lander run`` itself, as many times, each in a fresh process (the issue's figure:
+    what a user waits, the interpreter's start-up and the imports included)."""
     from sim.harness.runner import run_one
 
     spec = _spec(scenario)
@@ -250,7 +252,29 @@ def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     )
     outcomes = ["landed" if s["success"] else s["failure_modes"] for _, s in median.values()]
     print(f"  outcomes: {outcomes[0]}, {outcomes[1]}")
+    walls = _command_walls(scenario or DEFAULT_SCENARIO, n)
+    print(
+        f"  `lander run` as a command (a fresh process: start-up, imports and writing "
+        f"included): median {statistics.median(walls):.2f} s, in order "
+        + ", ".join(f"{w:.2f}" for w in walls)
+        + " s"
+    )
     return 0
+
+
+def _command_walls(scenario: str, n: int) -> list[float]:
+    """Wall times of ``lander run SCENARIO`` in n fresh processes (what a user waits)."""
+    import subprocess
+    import sys
+
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            cmd = [sys.executable, "-m", "sim.cli", "run", scenario, "--out", f"{tmp}/{i}"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            walls.append(time.perf_counter() - t0)
+    return walls
 
 
 def bench_mc(scenario: str | None = None, repeats: int | None = None) -> int:
