@@ -26,6 +26,11 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
    and with the truth labels on the scenarios of `sim.top_site.TOP_SITE_SCENARIOS`, seeds
    0 to N - 1 (the issue's figure: N = 20; about 15 min on 2 cores);
 8. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
+
+    lander ship-model --loop-only --loop-seeds N [--dest hda/models]
+
+re-measures step 7 alone for the model already shipped in DEST and rewrites its card
+(`write_loop_figures`): the training record and the test-split figures stay as they were.
 """
 
 from __future__ import annotations
@@ -240,3 +245,25 @@ def write_quality_floors(model: Path, dest: Path, threads: int = 1, log=print) -
     (Path(dest) / "quality_floors.json").write_text(json.dumps(floors, indent=1))
     log(f"quality floors written ({floors['measured_on']})")
     return floors
+
+
+def write_loop_figures(dest, n_seeds: int, log=print, **loop_options) -> dict:
+    """Count the top sites truly safe in the loop with the model shipped in ``dest``
+    (`sim.top_site.loop_figures`, seeds 0 to n_seeds - 1) and rewrite its card with them:
+    ``MODEL_CARD.md`` and ``model_card.json``, the training record and the test-split
+    metrics as they were. ``loop_options`` go to `loop_figures` (scenarios, overrides).
+
+    Returns the card's ``loop`` record.
+    """
+    from hda.train.evaluate import write_card
+    from sim.top_site import loop_figures
+
+    dest = Path(dest)
+    model = dest / DEFAULT_MODEL.name
+    blob = json.loads((dest / "model_card.json").read_text())
+    record = blob["training"]
+    record["loop"] = loop_figures(model, n_seeds, log=log, **loop_options)
+    record["loop"]["command"] = f"lander ship-model --loop-only --loop-seeds {n_seeds}"
+    write_card(dest, model, record, blob["metrics"])
+    log(f"card rewritten with the loop figures: {dest / 'MODEL_CARD.md'}")
+    return record["loop"]

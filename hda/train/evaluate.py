@@ -433,8 +433,9 @@ def loop_section(loop: dict) -> str:
         f"| `{name}` | {v['network']}/{v['of']} | {v['labels']}/{v['of']} |"
         for name, v in loop["scenarios"].items()
     )
+    by = f" Measured by `{loop['command']}`." if loop.get("command") else ""
     return (
-        f"\n## In the loop\nSeeds {loop['seeds']}; {loop['what']}.\n\n"
+        f"\n## In the loop\nSeeds {loop['seeds']}; {loop['what']}.{by}\n\n"
         f"| scenario | this model | truth labels |\n| --- | --- | --- |\n{rows}\n"
     )
 

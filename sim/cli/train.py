@@ -397,7 +397,9 @@ def _check_ship_inputs(args) -> None:
 
     for opt in ("--run", "--data"):
         if getattr(args, opt[2:]) is None:
-            raise InputError("lander ship-model", opt, "is required (unless --floors-only)")
+            raise InputError(
+                "lander ship-model", opt, "is required (unless --floors-only or --loop-only)"
+            )
     for opt, path, what in (
         ("--run", Path(args.run) / "model_card.json", "a `lander train --card` record"),
         ("--run", Path(args.run) / DEFAULT_MODEL.name, "the trained model"),
@@ -423,13 +425,26 @@ def _check_ship_inputs(args) -> None:
 def cmd_ship_model(args) -> int:
     """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
     from hda.network import DEFAULT_MODEL
-    from sim.ship_model import ship, write_quality_floors
+    from sim.ship_model import ship, write_loop_figures, write_quality_floors
 
-    if args.floors_only:
+    if args.floors_only or args.loop_only:
         dest = Path(args.dest) if args.dest else DEFAULT_MODEL.parent
-        if not (dest / DEFAULT_MODEL.name).is_file():
-            raise InputError(str(dest / DEFAULT_MODEL.name), "--dest", "no shipped model here")
-        write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
+        needed = {DEFAULT_MODEL.name: "no shipped model here"}
+        if args.loop_only:
+            needed["model_card.json"] = "no model card here"
+        for name, what in needed.items():
+            if not (dest / name).is_file():
+                raise InputError(str(dest / name), "--dest", what)
+        if args.loop_only and args.loop_seeds < 1:
+            raise InputError(
+                "lander ship-model",
+                "--loop-seeds",
+                f"--loop-only needs N >= 1, got {args.loop_seeds}",
+            )
+        if args.floors_only:
+            write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
+        if args.loop_only:
+            write_loop_figures(dest, args.loop_seeds)
         return EXIT_OK
     _check_ship_inputs(args)
     ship(
@@ -457,6 +472,12 @@ def _add_ship_model_parser(sub) -> None:
         action="store_true",
         help="only re-measure the model already in --dest on the fixed evaluation set and "
         "rewrite its quality_floors.json (after a change to the world's rendering or truth)",
+    )
+    ap.add_argument(
+        "--loop-only",
+        action="store_true",
+        help="only count the top sites truly safe in the loop (--loop-seeds N) with the model "
+        "already in --dest and rewrite its card's 'In the loop' table (no --run, --data)",
     )
     ap.add_argument("--dest", default=None, help="where to ship (default: hda/models)")
     ap.add_argument("--full-res-data", default=None, help="full-resolution test renders")

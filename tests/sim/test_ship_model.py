@@ -2,6 +2,8 @@
 test floors, and they agree with each other."""
 
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -117,3 +119,42 @@ def test_negative_loop_seeds_are_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--loop-seeds" in err
     assert not dest.exists()
+
+
+def test_loop_only_rewrites_the_shipped_card_with_its_loop_table_and_keeps_the_rest(tmp_path):
+    from hda.train.evaluate import loop_section
+    from sim.ship_model import write_loop_figures
+
+    shipped = Path(__file__).resolve().parents[2] / "hda" / "models"
+    dest = tmp_path / "models"
+    dest.mkdir()
+    for name in ("hazard_mnv2.onnx", "model_card.json", "MODEL_CARD.md"):
+        shutil.copy(shipped / name, dest / name)
+    before = (dest / "MODEL_CARD.md").read_text()
+    assert "## In the loop" not in before
+    small = ("camera.width_px=320", "camera.height_px=240")
+    loop = write_loop_figures(
+        dest, 1, log=lambda _: None, scenarios=("scenarios/hazardous.yaml",), overrides=small
+    )
+    card = (dest / "MODEL_CARD.md").read_text()
+    table = loop_section(loop)
+    assert table in card
+    assert card.replace(table, "") == before  # everything else as it was
+    counts = loop["scenarios"]["scenarios/hazardous.yaml"]
+    assert f"| `scenarios/hazardous.yaml` | {counts['network']}/1 | {counts['labels']}/1 |" in table
+    assert "`lander ship-model --loop-only --loop-seeds 1`" in table
+    blob = json.loads((dest / "model_card.json").read_text())
+    assert blob["training"]["loop"] == loop
+    assert blob["metrics"] == json.loads((shipped / "model_card.json").read_text())["metrics"]
+
+
+def test_loop_only_refuses_no_seeds_and_a_folder_without_a_card_in_one_line(tmp_path, capsys):
+    assert main(["ship-model", "--loop-only"]) == 2  # --loop-seeds defaults to 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--loop-seeds" in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["ship-model", "--loop-only", "--loop-seeds", "1", "--dest", str(empty)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--dest" in err and "hazard_mnv2.onnx" in err
+    assert list(empty.iterdir()) == []
