@@ -24,7 +24,7 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
    (`hda.train.latency.bench_network`; run it on an otherwise idle machine);
 7. with ``--loop-seeds N``, counts the runs whose top site is truly safe with the model
    and with the truth labels on the scenarios of `sim.top_site.TOP_SITE_SCENARIOS`, seeds
-   0 to N - 1 (the issue's figure: N = 20; about 15 min on 2 cores);
+   0 to N - 1 (the issue's figure: N = 20; 7 to 15 min on 2 cores);
 8. writes ``MODEL_CARD.md`` and ``model_card.json`` to DEST.
 
     lander ship-model --loop-only --loop-seeds N [--dest hda/models]
