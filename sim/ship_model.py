@@ -267,3 +267,28 @@ def write_loop_figures(dest, n_seeds: int, log=print, **loop_options) -> dict:
     write_card(dest, model, record, blob["metrics"])
     log(f"card rewritten with the loop figures: {dest / 'MODEL_CARD.md'}")
     return record["loop"]
+
+
+def remeasure_shipped(dest, floors: bool, loop_seeds: int | None, threads: int = 1) -> None:
+    """`lander ship-model --floors-only` and/or `--loop-only --loop-seeds N` on the model
+    already shipped in ``dest`` (default: the package's): its quality floors, and its
+    card's loop table over ``loop_seeds`` seeds (None: not asked for). Raises InputError,
+    before anything is written, for a folder without the model, without the card that
+    the loop table goes into, or a loop table over fewer than one seed."""
+    from sim.errors import InputError
+
+    dest = Path(dest) if dest else DEFAULT_MODEL.parent
+    needed = {DEFAULT_MODEL.name: "no shipped model here"}
+    if loop_seeds is not None:
+        needed["model_card.json"] = "no model card here"
+    for name, what in needed.items():
+        if not (dest / name).is_file():
+            raise InputError(str(dest / name), "--dest", what)
+    if loop_seeds is not None and loop_seeds < 1:
+        raise InputError(
+            "lander ship-model", "--loop-seeds", f"--loop-only needs N >= 1, got {loop_seeds}"
+        )
+    if floors:
+        write_quality_floors(dest / DEFAULT_MODEL.name, dest, threads)
+    if loop_seeds is not None:
+        write_loop_figures(dest, loop_seeds)

@@ -424,27 +424,12 @@ def _check_ship_inputs(args) -> None:
 
 def cmd_ship_model(args) -> int:
     """`lander ship-model`: bad paths are input errors (exit 2), named by option."""
-    from hda.network import DEFAULT_MODEL
-    from sim.ship_model import ship, write_loop_figures, write_quality_floors
+    from sim.ship_model import remeasure_shipped, ship
 
     if args.floors_only or args.loop_only:
-        dest = Path(args.dest) if args.dest else DEFAULT_MODEL.parent
-        needed = {DEFAULT_MODEL.name: "no shipped model here"}
-        if args.loop_only:
-            needed["model_card.json"] = "no model card here"
-        for name, what in needed.items():
-            if not (dest / name).is_file():
-                raise InputError(str(dest / name), "--dest", what)
-        if args.loop_only and args.loop_seeds < 1:
-            raise InputError(
-                "lander ship-model",
-                "--loop-seeds",
-                f"--loop-only needs N >= 1, got {args.loop_seeds}",
-            )
-        if args.floors_only:
-            write_quality_floors(dest / DEFAULT_MODEL.name, dest, args.threads)
-        if args.loop_only:
-            write_loop_figures(dest, args.loop_seeds)
+        remeasure_shipped(
+            args.dest, args.floors_only, args.loop_seeds if args.loop_only else None, args.threads
+        )
         return EXIT_OK
     _check_ship_inputs(args)
     ship(

@@ -131,6 +131,9 @@ def test_loop_only_rewrites_the_shipped_card_with_its_loop_table_and_keeps_the_r
     for name in ("hazard_mnv2.onnx", "model_card.json", "MODEL_CARD.md"):
         shutil.copy(shipped / name, dest / name)
     before = (dest / "MODEL_CARD.md").read_text()
+    shipped_loop = json.loads((dest / "model_card.json").read_text())["training"].get("loop")
+    if shipped_loop:  # the table the card has now goes, the new one comes
+        before = before.replace(loop_section(shipped_loop), "")
     assert "## In the loop" not in before
     small = ("camera.width_px=320", "camera.height_px=240")
     loop = write_loop_figures(
