@@ -95,7 +95,8 @@ class PlannerConfig:
             (a coast-then-full-thrust plan that must become full-min-full: `nominal.yaml`
             near t = 27 s) the warm solve took 86 to 139 iterations (0.22 to 0.25 s in
             the loop) against 20 (23 ms) from mu = 1e-4, to the same plan (propellant
-            within 1e-5 kg, tf within 1 ms). G-FOLD's step 2 and a cold solve's exact stage go the same way.
+            within 1e-5 kg, tf within 1 ms). G-FOLD's step 2 and a cold solve's exact
+            stage go the same way (`DivertPlanner._run_warm`).
     """
 
     n_nodes: int = 30
@@ -569,9 +570,9 @@ class DivertPlanner:
         return None, f"first stage: {first_status}; tf search: {status}"
 
     def _run_warm(self, w0, p, lbg, ubg, lam_x0, lam_g0):
-        """The warm solver from (w0, multipliers); where it stops at its iteration cap
-        (the optimum moved), the same start again at the higher barrier of the
-        reachability solver (`PlannerConfig.warm_max_iter`)."""
+        """The warm solver from (w0, multipliers); where it fails (mostly by stopping at
+        its iteration cap: the optimum moved), the same start again at the higher barrier
+        of the reachability solver (`PlannerConfig.warm_max_iter`)."""
         sol, status = self._run(self._solver_warm, w0, p, lbg, ubg, lam_x0, lam_g0)
         if sol is None:
             sol, status = self._run(self._solver_reach, w0, p, lbg, ubg, lam_x0, lam_g0)

@@ -122,11 +122,11 @@ def test_mars_case_propellant_matches_the_convex_reference(mars):
     assert abs(plan.propellant_kg / ref["propellant_kg"] - 1.0) <= 0.005
 
 
-# Two states half a second apart from a nominal.yaml flight (the closed loop near t = 27 s,
-# planning vehicle: 85 % of the thrust, so the minimum throttle is 0.3 / 0.85, and a
-# 25 deg tilt limit): the plan
-# from the first coasts at minimum throttle, then burns at full thrust; a deviation of
-# 0.13 m/s at the second moves the optimum to full-min-full thrust, 1.3 s longer.
+# Two states half a second apart from a nominal.yaml flight (the closed loop near t = 27 s;
+# the planning vehicle: 85 % of the thrust, so the minimum throttle is 0.3 / 0.85, and a
+# 25 deg tilt limit). The plan from the first coasts at minimum throttle, then burns at
+# full thrust; a deviation of 0.13 m/s at the second moves the optimum to full-min-full
+# thrust, 1.3 s longer.
 _JUMP_STATES = (
     (26.64, (-88.30692405361027, 39.25818006551566, 185.96785500799317),
      (16.76491720701244, -2.5979005301139892, -12.004640022053866), 987.1237182867626),
@@ -165,6 +165,7 @@ def test_a_warm_re_plan_whose_optimum_moves_is_capped_and_solved_again_at_a_high
     assert planner.ipopt_runs == 2  # the capped warm run, then the higher barrier's
     assert cap < planner.iterations <= cap + planner.config.reach_max_iter
     assert planner.iterations < uncapped.iterations
+    print(f"warm re-plan: {uncapped.iterations} iterations uncapped, {planner.iterations} capped")
     cold = planner.solve(state, _JUMP_TARGET_W, warm_start=False)
     assert plan.propellant_kg == pytest.approx(cold.propellant_kg, abs=1e-6)
     assert plan.tf_s == pytest.approx(cold.tf_s, abs=1e-3)
