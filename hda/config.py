@@ -79,9 +79,14 @@ class HdaConfig:
             pixels when shadow covers more than shadow_max_unverified of it.
         shadow_max_unverified: share of a candidate that may be shadow without points on it.
         shading_weight: weight of the shading term in J, the site's brightness spread
-            over `hda.shading.SHADING_REF` (`hda.shading.shading_spread`: relief the
-            structure from motion cannot resolve still shades the ground); 0 is the
-            paper's J (the default).
+            (low-passed by shading_blur_m) over `hda.shading.SHADING_REF`
+            (`hda.shading.site_shading`: relief the structure from motion cannot resolve
+            still shades the ground). 0 with dark_weight 0 (the defaults) is the paper's J;
+            the shipped scenarios set both to 0.5 (README, "Why top sites fail").
+        shading_blur_m: the low-pass of the shading spread, on the ground [m].
+        dark_weight: weight of the dark term in J, the share of the site's disc darker
+            than `hda.shading.DARK_LEVEL` of its median over `hda.shading.DARK_REF` (the
+            small shadows of rocks and sharp relief the detector leaves out).
         max_divert_m: sites whose centre lies farther than this from the ILS (W's origin),
             horizontally, are dropped [m]: the divert range the mission allows (None: any
             site in view; the simulator sets it to the reach of its terrain's truth,
@@ -138,6 +143,8 @@ class HdaConfig:
     least_bad_diameter_m: float = 6.0
     max_divert_m: float | None = None
     shading_weight: float = 0.0
+    shading_blur_m: float = 2.0
+    dark_weight: float = 0.0
 
     def __post_init__(self):
         # The detector and site finder names are checked where they are looked up (the
@@ -159,8 +166,10 @@ class HdaConfig:
             )
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
-        if not self.shading_weight >= 0:
-            raise ValueError("shading_weight must be >= 0")
+        if not (self.shading_weight >= 0 and self.dark_weight >= 0):
+            raise ValueError("shading_weight and dark_weight must be >= 0")
+        if not self.shading_blur_m > 0:
+            raise ValueError("shading_blur_m must be > 0")
         if self.max_divert_m is not None and not self.max_divert_m > 0:
             raise ValueError("max_divert_m must be > 0 (or None: no limit)")
         if self.vfde_m <= 0 or self.safety_margin_m < 0:

@@ -13,7 +13,7 @@ from hda.labels import NOT_SAFE, SHADOW, hazard_mask
 from hda.planes import fit_plane
 from hda.ranking import Reachable, cost_terms, rank_sites
 from hda.sfm import Sfm
-from hda.shading import SHADING_REF, shading_spread, to_gray
+from hda.shading import DARK_REF, SHADING_REF, site_shading, to_gray
 from hda.sites import make_finder
 from hda.types import Diagnostics, Frame, HdaResult, Site
 
@@ -282,6 +282,22 @@ class HdaPipeline:
             c.roughness_measure,
         )
 
+    def _image_terms(self, gray, centre_W, normal_W, ref: Frame) -> dict:
+        """The shading and dark terms of J for a site's disc (0 where it is off the
+        image or too small to measure; `hda.shading.site_shading`)."""
+        c = self.config
+        seen = site_shading(
+            gray, centre_W, normal_W, c.vfde_m / 2, ref.K, ref.R_WC, ref.r_W, c.shading_blur_m
+        )
+        terms = {}
+        for name, weight, value, ref_value in (
+            ("shading", c.shading_weight, seen.spread, SHADING_REF),
+            ("dark", c.dark_weight, seen.dark_fraction, DARK_REF),
+        ):
+            if weight > 0:
+                terms[name] = weight * value / ref_value if value >= 0 else 0.0
+        return terms
+
     def _assess(self, cands, pc, ref, diameter_m: float, shadow: np.ndarray | None = None):
         """Plane fit and footprint check of each candidate; unranked Sites.
 
@@ -290,7 +306,7 @@ class HdaPipeline:
             ground to be verified (None: shadow was a hazard of the mask)."""
         c = self.config
         sites, fits, rejected = [], [], []
-        gray = to_gray(ref.image) if c.shading_weight > 0 else None
+        gray = to_gray(ref.image) if c.shading_weight > 0 or c.dark_weight > 0 else None
         # Points sorted by u: each candidate tests only the points within its u range.
         by_u = np.argsort(pc.uv_ref[:, 0], kind="stable")
         u_sorted = pc.uv_ref[by_u, 0]
@@ -332,10 +348,7 @@ class HdaPipeline:
                 area, fit.slope_deg, roughness, 10.0, c.max_slope_deg, c.max_roughness_m
             )
             if gray is not None:
-                spread = shading_spread(
-                    gray, centre, fit.normal_W, c.vfde_m / 2, ref.K, ref.R_WC, ref.r_W
-                )
-                terms["shading"] = c.shading_weight * spread / SHADING_REF if spread >= 0 else 0.0
+                terms.update(self._image_terms(gray, centre, fit.normal_W, ref))
             sites.append(
                 Site(
                     0,

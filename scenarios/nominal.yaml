@@ -29,6 +29,10 @@ camera:
 hda:
   selector: hda
   detector: network
+  # Two image terms in the site cost J beside the paper's three: the shading spread and
+  # the dark share of the site's disc (README, "Why top sites fail"; 0 and 0: the paper's J).
+  shading_weight: 0.5
+  dark_weight: 0.5
   n_frames: 3
   imaging_window_s: 5.0
 # Monte Carlo (`lander mc`) draws these per run; a single `lander run` flies the nominal.

@@ -31,6 +31,10 @@ camera:
 hda:
   selector: hda
   detector: network
+  # Two image terms in the site cost J beside the paper's three: the shading spread and
+  # the dark share of the site's disc (README, "Why top sites fail"; 0 and 0: the paper's J).
+  shading_weight: 0.5
+  dark_weight: 0.5
   network_full_resolution: false
   site_finder: quadtree_regions
 dispersions:

@@ -228,11 +228,23 @@ class HdaSpec(StrictSpec):
         HdaConfig.shading_weight,
         title="Shading term weight",
         description="Weight of the shading term in the site cost J: the spread of the "
-        "ground's brightness inside the VFDE disc (relief too gentle for the structure "
-        "from motion still shades the ground under an oblique sun) over 0.3. 0 (the "
-        "default) = the paper's J (area, slope, roughness); 1 weighs it like the paper's "
-        "terms (README: top sites truly safe 17 against 15 of 20 on hazardous.yaml, 15 "
-        "against 17 on low_sun.yaml).",
+        "ground's brightness inside the VFDE disc, low-passed by shading_blur_m (relief "
+        "too gentle for the structure from motion still shades the ground under an oblique "
+        "sun), over 0.3. 0 (the default) with dark_weight 0: the paper's J (area, slope, "
+        "roughness); the shipped scenarios set 0.5 (README, 'Why top sites fail').",
+    )
+    shading_blur_m: PosFloat = Field(
+        HdaConfig.shading_blur_m,
+        title="Shading low-pass",
+        description="Standard deviation of the low-pass of the shading term, on the ground, m.",
+    )
+    dark_weight: Annotated[float, Field(ge=0)] = Field(
+        HdaConfig.dark_weight,
+        title="Dark term weight",
+        description="Weight of the dark term in the site cost J: the share of the VFDE "
+        "disc's pixels darker than 0.6 of its median brightness (the small shadows of "
+        "rocks and sharp relief the detector leaves out), over 0.05. 0 (the default) with "
+        "shading_weight 0: the paper's J; the shipped scenarios set 0.5.",
     )
     max_divert_m: PosFloat | None = Field(
         HdaConfig.max_divert_m,

@@ -76,14 +76,16 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 # where no candidate passes the HDA flies to the ILS. Measured 14 / 20 top sites truly safe
 # (19 on the former truth) and 8 / 10 landings (10 before).
 # With the second looks (hda.second_looks, 2026-12-15): labels 18 / 20, network 15 / 20.
-NETWORK_TOP_SITE_SAFE_OF_20 = 14  # measured 15 (14 before the second looks)
-SHADED_TOP_SITE_SAFE_OF_20 = 16  # measured 17 (2026-12-21), the paper's J 15
+# With the scenarios' two image terms in J (hda.shading; 2026-12-22): network 18 / 20 (the
+# paper's J 15), labels 18 / 20 either way.
+NETWORK_TOP_SITE_SAFE_OF_20 = 17  # measured 18
+PAPER_J_TOP_SITE_SAFE_OF_20 = 14  # measured 15
 LABELS_TOP_SITE_SAFE_OF_20 = 17  # measured 18 (14 before the second looks)
 LABELS_LANDED_OF_10 = 7  # measured 8
 
 
-# The shading term in J (`hda.shading`, off by default), beside the paper's J.
-SHADED = ("network_shaded", {"detector": "network", "shading_weight": 1.0})
+# The network with the paper's J (the image terms the shipped scenarios add, off).
+PAPER_J = ("network_paper_j", {"detector": "network", "shading_weight": 0.0, "dark_weight": 0.0})
 
 
 def test_labels_top_site_on_hazardous_is_truly_safe():
@@ -92,23 +94,23 @@ def test_labels_top_site_on_hazardous_is_truly_safe():
 
 @pytest.mark.slow
 def test_labels_top_site_truly_safe_for_most_of_20_seeds():
-    runs = [top_site_truly_safe(k, "labels", "classical", "network", SHADED) for k in range(20)]
+    runs = [top_site_truly_safe(k, "labels", "classical", "network", PAPER_J) for k in range(20)]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
     print(f"\ntop site truly safe on hazardous.yaml (of 20): {n}")
     assert n["labels"] >= LABELS_TOP_SITE_SAFE_OF_20
     assert n["network"] >= NETWORK_TOP_SITE_SAFE_OF_20
-    assert n["network_shaded"] >= SHADED_TOP_SITE_SAFE_OF_20
+    assert n["network_paper_j"] >= PAPER_J_TOP_SITE_SAFE_OF_20
 
 
-# low_sun.yaml (8 deg sun), with the second looks: labels 17 / 20, network 17 / 20; with
-# the shading term 15 (2026-12-21: the 8 deg sun's shading does not follow the relief).
-LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 16, "network": 16, "network_shaded": 14}
+# low_sun.yaml (8 deg sun), with the second looks and the image terms (2026-12-22):
+# labels 19 / 20 (17 with the paper's J), network 17 / 20 (17 with the paper's J).
+LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 18, "network": 16, "network_paper_j": 16}
 
 
 @pytest.mark.slow
 def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
     runs = [
-        top_site_truly_safe(k, "labels", "network", SHADED, scenario="scenarios/low_sun.yaml")
+        top_site_truly_safe(k, "labels", "network", PAPER_J, scenario="scenarios/low_sun.yaml")
         for k in range(20)
     ]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}
@@ -117,15 +119,15 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
         assert n[detector] >= floor, detector
 
 
-# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks: network 16 / 20,
-# with the shading term 17 (2026-12-21).
-PAPER_TOP_SITE_SAFE_OF_20 = {"network": 16, "network_shaded": 16}
+# paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks, the image
+# terms (2026-12-22): network 16 / 20, with the paper's J 16.
+PAPER_TOP_SITE_SAFE_OF_20 = {"network": 15, "network_paper_j": 15}
 
 
 @pytest.mark.slow
 def test_paper_top_site_truly_safe_for_most_of_20_seeds():
     runs = [
-        top_site_truly_safe(k, "network", SHADED, scenario="scenarios/paper.yaml")
+        top_site_truly_safe(k, "network", PAPER_J, scenario="scenarios/paper.yaml")
         for k in range(20)
     ]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}

@@ -30,7 +30,9 @@ def ranked_sites_against_truth(seed: int) -> list[dict]:
     frames, built = render_imaging_window(spec)
     # Every site, and the shading term computed (weight 1: the term is the spread over
     # SHADING_REF); the order of the sites does not matter here.
-    config = replace(HdaSelector.pipeline_config(spec), max_sites=None, shading_weight=1.0)
+    config = replace(
+        HdaSelector.pipeline_config(spec), max_sites=None, shading_weight=1.0, shading_blur_m=0.5
+    )
     res = HdaPipeline(config).run(frames)
     out = []
     for s in res.sites:
