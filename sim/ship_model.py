@@ -31,6 +31,13 @@ RUN_DIR is a `lander train --card RUN_DIR` folder (``hazard_mnv2.onnx`` and
 
 re-measures step 7 alone for the model already shipped in DEST and rewrites its card
 (`write_loop_figures`): the training record and the test-split figures stay as they were.
+
+    lander ship-model --metrics-only --data DATA_DIR [--full-res-data DIR] [--dest ...]
+
+re-measures steps 3 and 4 alone for the shipped model, at its shipped operating point, on
+DATA_DIR's test split (after a change to the world's rendering or truth: re-render the
+test terrains) and rewrites its card (`write_test_metrics`): the training record, the
+operating point's validation figures and the loop table stay as they were.
 """
 
 from __future__ import annotations
@@ -269,17 +276,49 @@ def write_loop_figures(dest, n_seeds: int, log=print, **loop_options) -> dict:
     return record["loop"]
 
 
-def remeasure_shipped(dest, floors: bool, loop_seeds: int | None, threads: int = 1) -> None:
-    """`lander ship-model --floors-only` and/or `--loop-only --loop-seeds N` on the model
-    already shipped in ``dest`` (default: the package's): its quality floors, and its
-    card's loop table over ``loop_seeds`` seeds (None: not asked for). Raises InputError,
-    before anything is written, for a folder without the model, without the card that
-    the loop table goes into, or a loop table over fewer than one seed."""
+def write_test_metrics(dest, data_dir, full_res_data=None, threads: int = 1, log=print) -> dict:
+    """Evaluate the model shipped in ``dest`` (at its stored operating point) and the
+    classical baseline on the test split of ``data_dir`` (with ``full_res_data``, the
+    input policies too) and rewrite its card: ``MODEL_CARD.md`` and ``model_card.json``,
+    the rest of the training record as it was. Returns the new metrics."""
+    from hda.train.evaluate import evaluate, write_card
+
+    dest = Path(dest)
+    model = dest / DEFAULT_MODEL.name
+    blob = json.loads((dest / "model_card.json").read_text())
+    record = blob["training"]
+    metrics = evaluate(data_dir, model, "test")
+    log(f"test split: {metrics['images']} images evaluated")
+    if full_res_data:
+        record["input_policy"] = input_policy(model, full_res_data, threads)
+        log("input policy measured")
+    extra = f" --full-res-data {full_res_data}" if full_res_data else ""
+    metrics["measured_by"] = f"lander ship-model --metrics-only --data {data_dir}{extra}"
+    write_card(dest, model, record, metrics)
+    log(f"card rewritten with the test-split figures: {dest / 'MODEL_CARD.md'}")
+    return metrics
+
+
+def remeasure_shipped(
+    dest,
+    floors: bool,
+    loop_seeds: int | None,
+    threads: int = 1,
+    metrics_data=None,
+    full_res_data=None,
+) -> None:
+    """`lander ship-model --floors-only`, `--loop-only --loop-seeds N` and/or
+    `--metrics-only --data DIR` on the model already shipped in ``dest`` (default: the
+    package's): its quality floors, its card's loop table over ``loop_seeds`` seeds (None:
+    not asked for), its card's test-split figures on ``metrics_data`` (None: not asked
+    for). Raises InputError, before anything is written, for a folder without the model,
+    without the card that the figures go into, a loop table over fewer than one seed, or
+    a data folder that is not a `lander dataset` folder with a test split."""
     from sim.errors import InputError
 
     dest = Path(dest) if dest else DEFAULT_MODEL.parent
     needed = {DEFAULT_MODEL.name: "no shipped model here"}
-    if loop_seeds is not None:
+    if loop_seeds is not None or metrics_data is not None:
         needed["model_card.json"] = "no model card here"
     for name, what in needed.items():
         if not (dest / name).is_file():
@@ -288,7 +327,24 @@ def remeasure_shipped(dest, floors: bool, loop_seeds: int | None, threads: int =
         raise InputError(
             "lander ship-model", "--loop-seeds", f"--loop-only needs N >= 1, got {loop_seeds}"
         )
+    if metrics_data is not None:
+        for opt, folder in (("--data", metrics_data), ("--full-res-data", full_res_data)):
+            if folder is not None and not _has_test_images(Path(folder)):
+                raise InputError(
+                    str(folder), opt, "not a `lander dataset` folder with a test split"
+                )
     if floors:
         write_quality_floors(dest / DEFAULT_MODEL.name, dest, threads)
     if loop_seeds is not None:
         write_loop_figures(dest, loop_seeds)
+    if metrics_data is not None:
+        write_test_metrics(dest, metrics_data, full_res_data, threads)
+
+
+def _has_test_images(folder: Path) -> bool:
+    """Whether ``folder`` is a `lander dataset` folder whose test split holds images."""
+    try:
+        splits = json.loads((folder / "splits.json").read_text())
+        return bool(splits["test"]["images"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False

@@ -398,7 +398,7 @@ torch {record.get("torch_version", "")} CPU, {record.get("threads")} thread(s):
 onnxruntime vs torch max |diff| {record.get("onnx_max_abs_diff")}.
 
 ## Quality on the test split ({metrics["images"]} images, terrain seeds {metrics["terrain_seeds"]})
-Evaluate: `lander evaluate --data DIR --model {Path(model_path).name}`.
+Evaluate: `lander evaluate --data DIR --model {Path(model_path).name}`.{_remeasured(metrics)}
 Object counts: rocks {rc}; craters {cc}.
 
 | metric | network | classical baseline |
@@ -425,6 +425,12 @@ calls clear is clear in the truth labels.
             md += f"\n## {title}\n{body}\n"
     (card_dir / "MODEL_CARD.md").write_text(md)
     return card_dir / "MODEL_CARD.md"
+
+
+def _remeasured(metrics: dict) -> str:
+    """The card's line on a re-measured test split (`lander ship-model --metrics-only`)."""
+    by = metrics.get("measured_by")
+    return f"\nRe-measured for the shipped model by `{by}`." if by else ""
 
 
 def loop_section(loop: dict) -> str:

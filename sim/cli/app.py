@@ -14,7 +14,7 @@ import signal
 import sys
 import traceback
 
-from sim.cli import bench, mc, runs, train
+from sim.cli import bench, mc, runs, ship, train
 from sim.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     runs.add_parsers(sub)  # run, validate, schema, render, replay
     bench.add_parsers(sub)  # bench, shadows
-    train.add_parsers(sub)  # dataset, train, evaluate, ship-model
+    train.add_parsers(sub)  # dataset, train, evaluate, quantize
+    ship.add_parsers(sub)  # ship-model
     mc.add_parser(sub)  # mc run, mc report
     return p
 

@@ -161,3 +161,50 @@ def test_loop_only_refuses_no_seeds_and_a_folder_without_a_card_in_one_line(tmp_
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--dest" in err and "hazard_mnv2.onnx" in err
     assert list(empty.iterdir()) == []
+
+
+def _shipped_copy(dest):
+    """The shipped model and its card, copied into ``dest``."""
+    shipped = Path(__file__).resolve().parents[2] / "hda" / "models"
+    dest.mkdir()
+    for name in ("hazard_mnv2.onnx", "model_card.json", "MODEL_CARD.md"):
+        shutil.copy(shipped / name, dest / name)
+    return json.loads((dest / "model_card.json").read_text())
+
+
+def test_metrics_only_rewrites_the_test_split_figures_and_keeps_the_rest(tmp_path):
+    from hda.train.evaluate import evaluate, loop_section
+
+    before = _shipped_copy(tmp_path / "models")
+    _tiny_dataset(tmp_path / "ds", n_test=1)
+    dest = ["--dest", str(tmp_path / "models")]
+    assert main(["ship-model", "--metrics-only", "--data", str(tmp_path / "ds"), *dest]) == 0
+    blob = json.loads((tmp_path / "models" / "model_card.json").read_text())
+    assert blob["training"] == before["training"]  # the record and loop table as they were
+    m = blob["metrics"]
+    assert m["images"] == 1 and m["split"] == "test" and m["terrain_seeds"] == [9]
+    assert m["measured_by"] == f"lander ship-model --metrics-only --data {tmp_path / 'ds'}"
+    direct = evaluate(tmp_path / "ds", tmp_path / "models" / "hazard_mnv2.onnx", "test")
+    assert m["network"]["iou"] == direct["network"]["iou"]
+    assert m["classical"]["iou"] == direct["classical"]["iou"]
+    card = (tmp_path / "models" / "MODEL_CARD.md").read_text()
+    assert "## Quality on the test split (1 images, terrain seeds [9])" in card
+    assert f"Re-measured for the shipped model by `{m['measured_by']}`." in card
+    if "loop" in before["training"]:
+        assert loop_section(before["training"]["loop"]) in card
+
+
+def test_metrics_only_refuses_no_data_and_a_folder_without_a_test_split_in_one_line(
+    tmp_path, capsys
+):
+    before = _shipped_copy(tmp_path / "models")
+    dest = ["--dest", str(tmp_path / "models")]
+    assert main(["ship-model", "--metrics-only", *dest]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--data" in err
+    _tiny_dataset(tmp_path / "ds")  # no test images
+    assert main(["ship-model", "--metrics-only", "--data", str(tmp_path / "ds"), *dest]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--data" in err and "test split" in err
+    assert "Traceback" not in err
+    assert json.loads((tmp_path / "models" / "model_card.json").read_text()) == before
