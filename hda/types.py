@@ -92,9 +92,10 @@ class Site:
         slope_deg: slope against local gravity (-z) [deg].
         roughness_m: max point-to-plane residual [m].
         roughness_rms_m: RMS point-to-plane residual [m].
-        cost_J: the paper's cost (plus an optional fuel term); lower is better.
+        cost_J: the paper's cost (plus the optional terms); lower is better.
         n_points: number of 3D points in the plane fit.
-        cost_terms: the terms of J: 'area', 'slope', 'roughness' and optional 'fuel'.
+        cost_terms: the terms of J: 'area', 'slope', 'roughness' and the optional
+            'shading', 'dark' (hda.shading) and 'fuel'.
         centre_px: (u, v) centre in the reference image [px].
         propellant_kg: propellant to reach it, when a reachability callable was given.
     """

@@ -28,6 +28,10 @@ camera:
 hda:
   selector: hda
   detector: network
+  # Two image terms in the site cost J beside the paper's three: the shading spread and
+  # the dark share of the site's disc (README, "Why top sites fail"; 0 and 0: the paper's J).
+  shading_weight: 0.5
+  dark_weight: 0.5
 dispersions:
   terrain_seed: per_run
   position_sigma_m: [5.0, 5.0, 5.0]
