@@ -9,7 +9,7 @@ from sim.harness.recording import HDA_DETECTIONS, HDA_MASK
 from sim.harness.replay import check_recording, read_entities
 from sim.harness.window import render_imaging_window
 from sim.scenario import load_scenario
-from sim.top_site import top_site_truly_safe
+from sim.top_site import count_truly_safe, top_site_truly_safe
 from tests.loop.conftest import fly
 
 
@@ -188,3 +188,23 @@ def test_no_frames_gives_a_reason_and_the_loop_keeps_the_ils():
     assert s["hda"]["frames"]["delivered"] == 0 and s["hda"]["reason"]
     assert s["site"]["flown_to"] == "ils" and "no_safe_site" in s["failure_modes"]
     assert any(e["event"] == "no_site" for e in s["events"])
+
+
+# The image terms' weights on seeds the top-site figures above do not count: the paper's J
+# beside the shipped 0.5 / 0.5 and the plateau's ends (README, "Why top sites fail").
+IMAGE_TERM_WEIGHTS = (0.25, 0.5, 1.0)
+
+
+@pytest.mark.slow
+def test_image_terms_rank_safer_sites_on_other_seeds_over_a_plateau_of_weights():
+    variants = [PAPER_J] + [
+        (f"network_w{w}", {"detector": "network", "shading_weight": w, "dark_weight": w})
+        for w in IMAGE_TERM_WEIGHTS
+    ]
+    n = count_truly_safe("scenarios/hazardous.yaml", range(20, 60), *variants)
+    m = count_truly_safe("scenarios/low_sun.yaml", range(20, 40), *variants)
+    print(f"\ntop site truly safe, hazardous.yaml seeds 20-59 (of 40): {n}")
+    print(f"top site truly safe, low_sun.yaml seeds 20-39 (of 20): {m}")
+    for w in IMAGE_TERM_WEIGHTS:
+        name = f"network_w{w}"
+        assert n[name] + m[name] >= n["network_paper_j"] + m["network_paper_j"], name
