@@ -32,8 +32,9 @@ _MIN_PIXELS = 16
 SHADING_REF = 0.3
 # A pixel darker than this share of the disc's median brightness is a small shadow.
 DARK_LEVEL = 0.6
-# The dark share that costs a term of 1: the 0.02 median of the scenarios' ranked sites
-# is about 0.4 of it, their 90th percentile (0.25) five times it.
+# The dark share that costs a term of 1: the 0.02 median of the network's ranked sites
+# on hazardous.yaml and low_sun.yaml is about 0.4 of it, their 90th percentile (0.25)
+# five times it (measured 2026-12-22 for issue 18's note).
 DARK_REF = 0.05
 
 
