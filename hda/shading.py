@@ -60,20 +60,6 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
 
 
-def shading_spread(
-    gray: np.ndarray,
-    centre_W,
-    normal_W,
-    radius_m: float,
-    K,
-    R_WC,
-    r_W,
-    blur_m: float = 0.5,
-) -> float:
-    """`site_shading`'s spread alone (the arguments are its)."""
-    return site_shading(gray, centre_W, normal_W, radius_m, K, R_WC, r_W, blur_m).spread
-
-
 def site_shading(
     gray: np.ndarray,
     centre_W,

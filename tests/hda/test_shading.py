@@ -9,7 +9,7 @@ import pytest
 from hda.config import HdaConfig
 from hda.footprint import look_at_R_WC
 from hda.pipeline import HdaPipeline
-from hda.shading import DARK_LEVEL, shading_spread, site_shading
+from hda.shading import DARK_LEVEL, site_shading
 
 # A nadir camera 100 m over level ground, f = 1000 px: 0.1 m per pixel, so a 5 m disc
 # about the point under the camera is a circle of 50 px about the principal point.
@@ -21,7 +21,7 @@ UP = np.array([0.0, 0.0, 1.0])
 
 
 def spread(gray, centre=(0.0, 0.0, 0.0), radius_m=5.0, blur_m=0.2):
-    return shading_spread(gray, np.array(centre), UP, radius_m, K, R_WC, R_W, blur_m)
+    return site_shading(gray, np.array(centre), UP, radius_m, K, R_WC, R_W, blur_m).spread
 
 
 def test_evenly_lit_ground_has_no_spread():
