@@ -264,6 +264,7 @@ def choose_safe_bias(
         x, in_size = det.preprocess(img)
         logits = det.session.run([det.output_name], {det.input_name: x})[0][0]
         truth_safe = lab == L.SAFE
+        valid = lab != L.UNKNOWN
         truth_site = clear_sites(truth_safe, ker)
         n_safe += int(truth_safe.sum())
         n_sites += int(truth_site.sum())
@@ -277,6 +278,10 @@ def choose_safe_bias(
             if d > 0:  # a dilated hazard is a min filter of the margin
                 k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
                 m = cv2.erode(margin, k)
+            # Unknown ground is void, as in `hda.train.evaluate`: no safe pixel and no clear
+            # site is counted there (else the far field's flat ground, which the network
+            # rightly calls safe, counts as false clear sites and pushes the bias up).
+            m = np.where(valid, m, np.float32(-1e9))
             # A disc is clear at bias b when its smallest margin is >= b.
             m_site = cv2.erode(m, ker, borderType=cv2.BORDER_CONSTANT, borderValue=-1e9)
             for j, b in enumerate(biases):
@@ -290,7 +295,7 @@ def choose_safe_bias(
     f = site_f_beta(s_prec, s_rec, beta)
     di, j = np.unravel_index(int(np.argmax(f)), f.shape)
     pixel_ok = (prec >= target) & (rec >= min_safe_recall)
-    total = sum(lab.size for lab in labs)
+    total = sum(int((lab != L.UNKNOWN).sum()) for lab in labs)
     return {
         "split": split,
         "rule": f"max site F{beta:g} (VFDE {VFDE_M:g} m discs)",

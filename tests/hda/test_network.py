@@ -343,6 +343,38 @@ def test_evaluate_at_another_operating_point(tmp_path):
     assert always["network"]["safe_recall"] == 1.0
 
 
+def test_calibration_curve_agrees_with_evaluate_where_ground_is_unknown(tmp_path):
+    """The operating point's curve counts sites as the evaluation does: unknown ground
+    (a third of the val label here) is void in both, at every bias."""
+    from hda.train.evaluate import evaluate
+    from hda.train.train import choose_safe_bias
+
+    _tiny_dataset(tmp_path / "ds", size=(256, 192))
+    lab_path = tmp_path / "ds" / "labels" / "i3.png"  # the val image
+    lab = cv2.imread(str(lab_path), cv2.IMREAD_UNCHANGED)
+    lab[:64] = L.UNKNOWN
+    cv2.imwrite(str(lab_path), lab)
+    meta_path = tmp_path / "ds" / "meta" / "i3.json"
+    meta = json.loads(meta_path.read_text()) | {"width_px": 256, "height_px": 192}
+    meta_path.write_text(json.dumps(meta))
+    curve = choose_safe_bias(DEFAULT_MODEL, tmp_path / "ds", "val")
+    rows = {
+        b: row
+        for _, b, *row in curve["curve_dilation_bias_precision_recall_siteprecision_siterecall"]
+    }
+    compared = 0
+    for b in (-2.0, 0.0, 0.25, 1.0):
+        ev = evaluate(tmp_path / "ds", None, "val", classical=False, safe_bias=b)["network"]
+        prec, rec, s_prec, s_rec = rows[b]
+        assert prec == pytest.approx(ev["safe_precision"], abs=1e-9)
+        assert rec == pytest.approx(ev["safe_recall"], abs=1e-9)
+        if ev["site_precision"] is not None:
+            assert s_prec == pytest.approx(ev["site_precision"], abs=1e-9)
+            assert s_rec == pytest.approx(ev["site_recall"], abs=1e-9)
+            compared += 1
+    assert compared  # the permissive biases call some site clear
+
+
 def test_training_resumes_from_its_checkpoint_as_if_never_stopped(tmp_path):
     """4 steps in one go, and a run SIGTERMed after step 1 then resumed, give the same
     weights: the checkpoint holds weights, optimiser, step and the crop sampler's state."""
