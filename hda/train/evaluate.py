@@ -25,7 +25,10 @@ Metrics, for the network and, evaluated the same way, the `ClassicalDetector`:
 - the truth's own ceilings for the pixel metric, detector-free: the safe-pixel precision of
   the truth labels with every hazard outline one pixel in (4-neighbour erosion), and with
   every hazard region under `SMALL_REGION_PX` pixels missed. A target above them asks for
-  outlines right to under a pixel, or for every such region found.
+  outlines right to under a pixel, or for every such region found. And the same for clear
+  sites: the site precision of the truth labels with every hazard region under k pixels
+  missed (k in `SITE_CEILING_PX`), since one small rock missed inside a disc of some
+  thousand pixels is enough to call a site clear that is not.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ VFDE_M = HdaConfig.vfde_m  # the site size the metrics ask about: the pipeline's
 BOUNDARY_PX = 2.0  # a false-safe pixel this near a predicted hazard is a boundary error
 NEAR_KEY = f"within_{BOUNDARY_PX:g}px_of_predicted_hazard"
 SMALL_REGION_PX = 5  # the small-region ceiling: hazard regions under this many pixels missed
+SITE_CEILING_PX = (2, 3, 5)  # the clear-site ceilings: hazard regions under k px missed
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 _SQUARE = np.ones((3, 3), np.uint8)
 
@@ -106,6 +110,7 @@ class _Acc:
         # Detector-free ceilings: [safe, truth-safe] pixels of the two label oracles.
         self.oracle_outline = [0, 0]
         self.oracle_small = [0, 0]
+        self.oracle_sites = {k: [0, 0] for k in SITE_CEILING_PX}  # [called clear, truly clear]
         self.times = []
 
     def add(self, pred, truth, meta):
@@ -135,6 +140,12 @@ class _Acc:
         self.oracle_small[1] += n_safe
         ker = vfde_kernel(meta)
         ps, ts = clear_sites(pred_safe, ker), clear_sites(truth_safe, ker)
+        for k, acc in self.oracle_sites.items():
+            missed = stats[:, cv2.CC_STAT_AREA] < k
+            missed[0] = False
+            oracle = clear_sites(truth_safe | missed[comp], ker)
+            acc[0] += int(oracle.sum())
+            acc[1] += int((oracle & ts).sum())
         self.sites[0] += int(ps.sum())
         self.sites[1] += int((ps & ts).sum())
         self.sites[2] += int(ts.sum())
@@ -199,6 +210,10 @@ class _Acc:
                 / max(self.oracle_outline[0], 1),
                 f"safe_precision_regions_under_{SMALL_REGION_PX}px_missed": self.oracle_small[1]
                 / max(self.oracle_small[0], 1),
+            }
+            | {
+                f"site_precision_regions_under_{k}px_missed": (v[1] / v[0] if v[0] else None)
+                for k, v in self.oracle_sites.items()
             },
             "confusion_truth_rows": c.tolist(),
         }
@@ -321,7 +336,20 @@ def _false_safe(m: dict) -> str:
         "The truth's own ceilings for the pixel metric (no detector): the truth labels "
         "with every hazard outline one pixel in have a safe-pixel precision of "
         f"{ceil['safe_precision_outlines_1px_in']:.3f}; with every hazard region under "
-        f"{SMALL_REGION_PX} px missed, {small:.3f}.\n"
+        f"{SMALL_REGION_PX} px missed, {small:.3f}.\n" + _site_ceilings(ceil)
+    )
+
+
+def _site_ceilings(ceil: dict) -> str:
+    got = [(k, ceil.get(f"site_precision_regions_under_{k}px_missed")) for k in SITE_CEILING_PX]
+    got = [(k, v) for k, v in got if v is not None]
+    if not got:
+        return ""
+    parts = ", ".join(f"under {k} px {v:.3f}" for k, v in got)
+    return (
+        "The same for clear 10 m sites: the site precision of the truth labels with every "
+        f"hazard region under k px missed: {parts} (one small rock missed inside a disc of "
+        "some thousand pixels calls a site clear that is not).\n"
     )
 
 

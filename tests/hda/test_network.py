@@ -161,6 +161,45 @@ def test_false_safe_outline_band_and_the_truths_own_ceilings():
     )
 
 
+def test_clear_site_ceilings_of_the_truth_missing_small_regions():
+    """The site ceilings against a count of the hazard pixels in each disc (filter2D)."""
+    from hda.train.evaluate import _Acc, vfde_kernel
+
+    truth = np.zeros((96, 128), np.uint8)
+    truth[10:16, 90:96] = L.CRATER  # 36 px: never missed
+    truth[48, 40:42] = L.ROCK  # 2 px: missed by the 3 and 5 px ceilings
+    truth[70:72, 70:72] = L.ROCK  # 4 px: missed by the 5 px ceiling only
+    acc = _Acc()
+    acc.add(truth, truth, NADIR_META)
+    ceil = acc.result()["truth_ceilings"]
+    ker = vfde_kernel(NADIR_META).astype(np.float32)
+    r = ker.shape[0] // 2
+
+    def clear(hazard):  # no hazard pixel in the disc, and the disc inside the image
+        padded = np.pad(hazard.astype(np.float32), r, constant_values=1.0)
+        count = cv2.filter2D(padded, -1, ker, borderType=cv2.BORDER_CONSTANT)[r:-r, r:-r]
+        return count < 0.5
+
+    truly = clear(truth != L.SAFE)
+    big_rock = np.zeros_like(truth, bool)
+    big_rock[70:72, 70:72] = True
+    kept_by_k = {  # the hazards each ceiling's oracle still marks
+        2: truth != L.SAFE,
+        3: (truth == L.CRATER) | big_rock,
+        5: truth == L.CRATER,
+    }
+    for k, kept in kept_by_k.items():
+        called = clear(kept)
+        want = (called & truly).sum() / called.sum()
+        assert ceil[f"site_precision_regions_under_{k}px_missed"] == pytest.approx(want), k
+    assert ceil["site_precision_regions_under_2px_missed"] == 1.0  # no 1 px region
+    assert 1.0 > ceil["site_precision_regions_under_3px_missed"]
+    assert (
+        ceil["site_precision_regions_under_3px_missed"]
+        > ceil["site_precision_regions_under_5px_missed"]
+    )
+
+
 def test_crater_recall_by_diameter():
     from hda.train.evaluate import _Acc
 
