@@ -97,6 +97,39 @@ def _disc(shape, u, v, r):
     return (slice(y0, y1), slice(x0, x1)), m
 
 
+def truth_terms_of(truth: np.ndarray, meta: dict) -> dict:
+    """What `_Acc.add` needs of the truth alone, whatever the detector: the valid mask,
+    the hazard outline band, the truth's clear sites and its own ceilings' counts."""
+    # Unknown ground (hda.labels.UNKNOWN: a DEM's nodata, beyond the modelled terrain)
+    # is void, as in segmentation benchmarks: no metric counts a prediction there.
+    valid = truth != L.UNKNOWN
+    truth_safe = truth == L.SAFE
+    hazard = (~truth_safe & valid).astype(np.uint8)
+    outline = (hazard > 0) & (cv2.dilate(truth_safe.astype(np.uint8), _SQUARE) > 0)
+    n_safe = int(truth_safe.sum())
+    _, comp, stats, _ = cv2.connectedComponentsWithStats(hazard, connectivity=8)
+    area = stats[:, cv2.CC_STAT_AREA]
+    small = area < SMALL_REGION_PX
+    small[0] = False  # component 0 is the safe background
+    ker = vfde_kernel(meta)
+    ts = clear_sites(truth_safe, ker)
+    oracle_sites = {}
+    for k in SITE_CEILING_PX:
+        missed = area < k
+        missed[0] = False
+        oracle = clear_sites(truth_safe | missed[comp], ker)
+        oracle_sites[k] = (int(oracle.sum()), int((oracle & ts).sum()))
+    return {
+        "valid": valid,
+        "outline": outline,
+        "kernel": ker,
+        "truth_sites": ts,
+        "oracle_outline": (int(((cv2.erode(hazard, _CROSS) == 0) & valid).sum()), n_safe),
+        "oracle_small": (n_safe + int(small[comp].sum()), n_safe),
+        "oracle_sites": oracle_sites,
+    }
+
+
 class _Acc:
     def __init__(self):
         self.conf = np.zeros((N, N), np.int64)
@@ -113,10 +146,11 @@ class _Acc:
         self.oracle_sites = {k: [0, 0] for k in SITE_CEILING_PX}  # [called clear, truly clear]
         self.times = []
 
-    def add(self, pred, truth, meta):
-        # Unknown ground (hda.labels.UNKNOWN: a DEM's nodata, beyond the modelled terrain)
-        # is void, as in segmentation benchmarks: no metric counts a prediction there.
-        valid = truth != L.UNKNOWN
+    def add(self, pred, truth, meta, truth_terms: dict | None = None):
+        """Count one image; ``truth_terms`` (`truth_terms_of(truth, meta)`) when the caller
+        scores several detectors on the same truth, so that it is computed once."""
+        t = truth_terms if truth_terms is not None else truth_terms_of(truth, meta)
+        valid = t["valid"]
         self.conf += np.bincount(
             truth[valid].astype(np.int64) * N + pred[valid], minlength=N * N
         ).reshape(N, N)
@@ -126,26 +160,17 @@ class _Acc:
         self.false_safe_near += int(
             ((truth != L.SAFE) & pred_safe & (to_hazard <= BOUNDARY_PX)).sum()
         )
-        truth_safe = truth == L.SAFE
-        hazard = (~truth_safe & valid).astype(np.uint8)
-        outline = (hazard > 0) & (cv2.dilate(truth_safe.astype(np.uint8), _SQUARE) > 0)
-        self.false_safe_outline += int((outline & pred_safe).sum())
-        n_safe = int(truth_safe.sum())
-        self.oracle_outline[0] += int(((cv2.erode(hazard, _CROSS) == 0) & valid).sum())
-        self.oracle_outline[1] += n_safe
-        _, comp, stats, _ = cv2.connectedComponentsWithStats(hazard, connectivity=8)
-        small = stats[:, cv2.CC_STAT_AREA] < SMALL_REGION_PX
-        small[0] = False  # component 0 is the safe background
-        self.oracle_small[0] += n_safe + int(small[comp].sum())
-        self.oracle_small[1] += n_safe
-        ker = vfde_kernel(meta)
-        ps, ts = clear_sites(pred_safe, ker), clear_sites(truth_safe, ker)
-        for k, acc in self.oracle_sites.items():
-            missed = stats[:, cv2.CC_STAT_AREA] < k
-            missed[0] = False
-            oracle = clear_sites(truth_safe | missed[comp], ker)
-            acc[0] += int(oracle.sum())
-            acc[1] += int((oracle & ts).sum())
+        self.false_safe_outline += int((t["outline"] & pred_safe).sum())
+        for mine, got in (
+            (self.oracle_outline, t["oracle_outline"]),
+            (self.oracle_small, t["oracle_small"]),
+        ):
+            mine[0] += got[0]
+            mine[1] += got[1]
+        for k, got in t["oracle_sites"].items():
+            self.oracle_sites[k][0] += got[0]
+            self.oracle_sites[k][1] += got[1]
+        ps, ts = clear_sites(pred_safe, t["kernel"]), t["truth_sites"]
         self.sites[0] += int(ps.sum())
         self.sites[1] += int((ps & ts).sum())
         self.sites[2] += int(ts.sum())
@@ -232,11 +257,12 @@ def evaluate_detectors(items, detectors: dict) -> dict:
     accs = {k: _Acc() for k in detectors}
     for img, lab, meta in items:
         frame = Frame(img, np.array(meta["K"]), np.array(meta["R_WC"]), np.array(meta["r_W_m"]))
+        terms = truth_terms_of(lab, meta)  # once per image, not per detector
         for k, det in detectors.items():
             t0 = time.perf_counter()
             pred = det.detect(frame)
             accs[k].times.append(time.perf_counter() - t0)
-            accs[k].add(pred, lab, meta)
+            accs[k].add(pred, lab, meta, terms)
     return {k: a.result() for k, a in accs.items()}
 
 
