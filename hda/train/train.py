@@ -394,6 +394,9 @@ def train(
     imgs, labs, metas = load_split(data_dir, "train")
     if not imgs:
         raise ValueError(f"{data_dir}: no training images (splits.json 'train' is empty)")
+    # The model's input policy is the size it was trained at: its long side goes into
+    # the metadata (1024 for the paper's policy, 2592 for frames at the paper's camera).
+    long_side_px = _long_side_px(imgs, data_dir)
     weights = class_weights(labs, scale=class_scale)
     log(f"train images {len(imgs)}, class weights {np.round(weights, 2).tolist()}")
     known = {m["id"] for m in metas if "id" in m}
@@ -437,6 +440,8 @@ def train(
             g["lr"] = lr * max(f, 0.02)
         if refresh_every and step and step % refresh_every == 0:
             ni, nl, nid = scan_new(data_dir, "train", known)
+            if ni and _long_side_px(ni, data_dir) != long_side_px:
+                raise ValueError(f"{data_dir}: new training images of another size")
             if ni:
                 sampler.add(ni, nl)
                 train_ids += nid
@@ -474,7 +479,7 @@ def train(
     )
     meta = {
         "classes": ",".join(L.NAMES[i] for i in range(N_CLASSES)),
-        "long_side_px": 1024,
+        "long_side_px": long_side_px,
         "output_stride": 2,
         "input_multiple": 32,
         "architecture": f"MobileNetV2 w{width} + FPN-lite (ch {fpn_ch}) segmentation, stride 2",
@@ -530,6 +535,17 @@ def train(
         write_card(card_dir, out_path, record, metrics)
         record["metrics"] = metrics
     return record
+
+
+def _long_side_px(imgs, data_dir) -> int:
+    """The long side of the training images, which must share one size."""
+    sizes = sorted({im.shape[:2] for im in imgs})
+    if len(sizes) > 1:
+        raise ValueError(
+            f"{data_dir}: training images of {len(sizes)} sizes ({sizes[0]} to {sizes[-1]}); "
+            "a model has one input policy, so train on one size"
+        )
+    return int(max(sizes[0]))
 
 
 def checkpoint_path(out_path) -> Path:

@@ -311,6 +311,17 @@ def test_smoke_training_and_export_round_trip(tmp_path):
     assert got.shape == (1, 5, 48, 64)
     np.testing.assert_allclose(got, ref, atol=1e-4)
     assert "safe_logit_bias" in det.metadata
+    # The input policy is the size the model was trained at (the tiny set's 128 x 96).
+    assert det.metadata["long_side_px"] == "128" and det.long_side_px == 128
+
+
+def test_training_refuses_images_of_several_sizes(tmp_path):
+    """One model, one input policy: a training split of two sizes is refused up front."""
+    _tiny_dataset(tmp_path / "ds")
+    img = cv2.imread(str(tmp_path / "ds" / "images" / "i1.png"))
+    cv2.imwrite(str(tmp_path / "ds" / "images" / "i1.png"), cv2.resize(img, (256, 192)))
+    with pytest.raises(ValueError, match="2 sizes"):
+        tiny_training(tmp_path / "ds", tmp_path / "m.onnx", steps=1)
 
 
 # Quality floors for the shipped model, just below what it measured on its test split
