@@ -7,7 +7,9 @@
 # quadtree's free cell must be a whole aligned quadrant, which rendered frames almost
 # never offer). Terrain, sun and approach as in hazardous.yaml, a boulder on the ILS.
 # `--set hda.site_finder=distance` compares the distance transform; `--set
-# hda.site_finder=quadtree --set hda.second_looks=[]` is the paper's strict finder.
+# hda.site_finder=quadtree --set hda.second_looks=[]` is the paper's strict finder;
+# `--set hda.model_path=hda/models/full_res/hazard_mnv2.onnx` flies the network trained at
+# this camera on the full frame instead (hda/models/full_res/MODEL_CARD.md).
 name: paper
 seed: 1
 terrain:

@@ -47,7 +47,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from hda.network import DEFAULT_MODEL
+from hda.network import DEFAULT_MODEL, INT8_MODEL
 from hda.train.train import set_metadata, site_f_beta
 
 # The fixed evaluation set of the shipped-model test: EVAL_VIEWS views of each of these
@@ -71,6 +71,28 @@ POLICY_KEYS = (
     "median_detect_s",
 )
 FLOOR_KEYS = ("iou", "safe_precision", "site_precision", "site_recall", "rock_recall")
+
+
+def model_frame_px(model) -> tuple[int, int]:
+    """The camera frame a model is made for: its input policy's long side (the metadata
+    ``long_side_px``: the size it was trained at) at the paper's 4:3."""
+    from hda.network import NetworkDetector
+
+    long_side = NetworkDetector(model, intra_op_threads=1).long_side_px
+    return long_side, long_side * 3 // 4
+
+
+def loop_scenarios(model) -> tuple[str, ...]:
+    """The scenarios of `sim.top_site.TOP_SITE_SCENARIOS` whose camera the model is made
+    for (a 1024 px model: hazardous, low_sun and paper, whose frames it resizes; a model
+    of the paper's 2592 px camera: paper only)."""
+    from sim.scenario import load_scenario
+    from sim.top_site import TOP_SITE_SCENARIOS
+
+    long_side = model_frame_px(model)[0]
+    if long_side == 1024:
+        return TOP_SITE_SCENARIOS
+    return tuple(s for s in TOP_SITE_SCENARIOS if load_scenario(s).camera.width_px == long_side)
 
 
 def fix_operating_point(model, cal: dict, safe_bias: float) -> dict:
@@ -97,16 +119,17 @@ def fix_operating_point(model, cal: dict, safe_bias: float) -> dict:
     return out
 
 
-def quality_floors(net: dict, classical: dict) -> dict:
-    """Test thresholds just below what the network measured on the fixed set."""
+def quality_floors(net: dict, classical: dict, size=(1024, 768)) -> dict:
+    """Test thresholds just below what the network measured on the fixed set (rendered
+    at ``size``)."""
 
     def below(v, frac=0.9, minus=0.01):
         return None if v is None else round(max(0.0, frac * v - minus), 4)
 
     return {
         "measured_on": (
-            f"terrain seeds {', '.join(map(str, EVAL_SEEDS))}, {EVAL_VIEWS} views each "
-            "(tests/hda/test_network.py::test_shipped_model_quality)"
+            f"terrain seeds {', '.join(map(str, EVAL_SEEDS))}, {EVAL_VIEWS} views each at "
+            f"{size[0]} x {size[1]} (tests/hda/test_network.py::test_shipped_model_quality)"
         ),
         "safe_precision": round(net["safe_precision"] - 0.005, 4),
         "site_precision": below(net["site_precision"]),
@@ -168,20 +191,28 @@ def ship(
     floors = write_quality_floors(model, dest, threads, log)
 
     if latency:
+        # INT8 beside it only where a quantization of this model is shipped with it.
+        w, h, int8 = *model_frame_px(model), dest / INT8_MODEL.name
         record["latency"] = {
-            f"threads_{t}": bench_network(model, 1024, 768, threads=t) for t in (2, 1)
+            f"threads_{t}": bench_network(model, w, h, threads=t, int8_path=int8) for t in (2, 1)
         }
     if loop_seeds:
         from sim.top_site import loop_figures
 
-        record["loop"] = loop_figures(model, loop_seeds, log=log)
+        record["loop"] = loop_figures(model, loop_seeds, loop_scenarios(model), log=log)
     if notes:
         record["notes"] = Path(notes).read_text()
     record["shipped_by"] = (
         "lander ship-model "
         + " ".join(
             f"--{k} {v}"
-            for k, v in (("run", run_dir), ("data", data_dir), ("full-res-data", full_res_data))
+            for k, v in (
+                ("run", run_dir),
+                ("data", data_dir),
+                ("full-res-data", full_res_data),
+                ("dest", None if dest == DEFAULT_MODEL.parent else dest),
+                ("notes", notes),
+            )
             if v
         )
         + (f" --safe-bias {safe_bias}" if safe_bias is not None else "")
@@ -220,15 +251,19 @@ def input_policy(model: Path, full_res_data, threads: int = 1) -> dict:
     }
 
 
-def evaluation_set(folder: Path) -> list:
-    """Render the fixed evaluation set into ``folder``; its items (image, labels, meta)."""
+def evaluation_set(folder: Path, size=(1024, 768)) -> list:
+    """Render the fixed evaluation set into ``folder`` at ``size`` (W, H); its items
+    (image, labels, meta)."""
     from hda.train.evaluate import load_items
     from sim.dataset import generate
 
     items = []
     for seed in EVAL_SEEDS:
         d = Path(folder) / f"eval{seed}"
-        generate(d, EVAL_VIEWS, views_per_world=EVAL_VIEWS, base_seed=seed, log=lambda *a: None)
+        generate(
+            d, EVAL_VIEWS, views_per_world=EVAL_VIEWS, base_seed=seed, log=lambda *a: None,
+            size=size,
+        )  # fmt: skip
         items += list(load_items(d, "test"))
     return items
 
@@ -240,15 +275,16 @@ def write_quality_floors(model: Path, dest: Path, threads: int = 1, log=print) -
     from hda.network import NetworkDetector
     from hda.train.evaluate import evaluate_detectors
 
+    size = model_frame_px(model)
     with tempfile.TemporaryDirectory() as tmp:
         res = evaluate_detectors(
-            evaluation_set(Path(tmp)),
+            evaluation_set(Path(tmp), size),
             {
                 "network": NetworkDetector(model, intra_op_threads=threads),
                 "classical": ClassicalDetector(),
             },
         )
-    floors = quality_floors(res["network"], res["classical"])
+    floors = quality_floors(res["network"], res["classical"], size)
     (Path(dest) / "quality_floors.json").write_text(json.dumps(floors, indent=1))
     log(f"quality floors written ({floors['measured_on']})")
     return floors
@@ -269,6 +305,7 @@ def write_loop_figures(dest, n_seeds: int, log=print, **loop_options) -> dict:
     model = dest / DEFAULT_MODEL.name
     blob = json.loads((dest / "model_card.json").read_text())
     record = blob["training"]
+    loop_options.setdefault("scenarios", loop_scenarios(model))
     record["loop"] = loop_figures(model, n_seeds, log=log, **loop_options)
     record["loop"]["command"] = f"lander ship-model --loop-only --loop-seeds {n_seeds}"
     write_card(dest, model, record, blob["metrics"])

@@ -423,8 +423,7 @@ trained from scratch: no pretrained weights) + FPN-lite top-down decoder (stride
 {record.get("fpn_channels")} channels, plus a stride-2 lateral), per-pixel logits for the 5
 hda.labels classes (safe, rock, crater, shadow, slope) at stride 2. {record.get("params")}
 parameters. Input (N, 3, H, W) float32 RGB in [0, 1], H and W multiples of 32 (dynamic).
-Input policy: the frame is resized to a 1024 px long side (the paper's policy), like the
-training images (rendered at 1024 x 768).
+Input policy: {_policy(record)}.
 
 Operating point: safe-logit bias {record.get("safe_bias_calibration", {}).get("bias")},
 hazard dilation {record.get("safe_bias_calibration", {}).get("hazard_dilate_px", 0)} px, stored
@@ -435,9 +434,9 @@ pixels where a 10 m VFDE disc holds only safe pixels, against the truth's clear 
 {_cal(record)}.
 
 ## Data
-`lander dataset` renders (MuJoCo, 1024 x 768, K scaled from the paper's camera), altitude
+`lander dataset` renders (MuJoCo, {_size(record)}, K scaled from the paper's camera), altitude
 300 to 500 m on the 45 deg line of sight to the ILS, yaw +-15 deg, sun elevation 5 to 60
-deg and any azimuth, rock abundance k 0.02 to 0.2, crater density scale 0.5 to 2, 4
+deg and any azimuth, rock abundance k 0.02 to 0.2, crater density scale 0.5 to 2, {_views(record)}
 viewpoints per terrain. Splits by terrain seed (last digit 8 val, 9 test).
 Terrain seeds: {json.dumps(record.get("terrain_seeds"))}. Training images: {record.get("train_images")}.
 
@@ -485,6 +484,28 @@ def _remeasured(metrics: dict) -> str:
     """The card's line on a re-measured test split (`lander ship-model --metrics-only`)."""
     by = metrics.get("measured_by")
     return f"\nRe-measured for the shipped model by `{by}`." if by else ""
+
+
+def _views(record: dict) -> int:
+    """Viewpoints per training terrain (4 for the 1024 px set)."""
+    seeds = (record.get("terrain_seeds") or {}).get("train") or []
+    return round(record["train_images"] / len(seeds)) if seeds and "train_images" in record else 4
+
+
+def _size(record: dict) -> str:
+    w, h = record.get("image_size_px", (1024, 768))  # records before the key: 1024 x 768
+    return f"{w} x {h}"
+
+
+def _policy(record: dict) -> str:
+    """The input policy in words: the model's long side is its training images'."""
+    long_side = max(record.get("image_size_px", (1024, 768)))
+    how = (
+        "resized to a 1024 px long side (the paper's policy)"
+        if long_side == 1024
+        else f"resized to a {long_side} px long side (the full frame of a {long_side} px camera)"
+    )
+    return f"the frame is {how}, like the\ntraining images (rendered at {_size(record)})"
 
 
 def loop_section(loop: dict) -> str:

@@ -495,6 +495,7 @@ def train(
         "data": str(data_dir),
         "terrain_seeds": n_seeds,
         "train_images": len(sampler.imgs),
+        "image_size_px": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
         "init": str(init) if init else None,
         "loss": (
             f"class-weighted cross-entropy + 0.5 soft Dice over the hazard classes + {safe_w} x "

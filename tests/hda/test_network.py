@@ -324,34 +324,39 @@ def test_training_refuses_images_of_several_sizes(tmp_path):
         tiny_training(tmp_path / "ds", tmp_path / "m.onnx", steps=1)
 
 
-# Quality floors for the shipped model, just below what it measured on its test split
-# (hda/models/model_card.json); the set here is rendered from seeds in no training split.
-QUALITY_FLOORS = (
-    json.loads((DEFAULT_MODEL.parent / "quality_floors.json").read_text())
-    if (DEFAULT_MODEL.parent / "quality_floors.json").is_file()
-    else {}
-)
+# Quality floors for the shipped models, just below what each measured on the fixed
+# evaluation set (its quality_floors.json, written by `lander ship-model`); the set is
+# rendered at the model's camera from seeds in no training split. The 1024 px model, and
+# the model of the paper's 2592 x 1944 camera (hda/models/full_res).
+SHIPPED_MODELS = (DEFAULT_MODEL, DEFAULT_MODEL.parent / "full_res" / DEFAULT_MODEL.name)
 
 
-@pytest.mark.skipif(not QUALITY_FLOORS, reason="no quality_floors.json next to the shipped model")
-def test_shipped_model_quality(tmp_path):
+@pytest.mark.parametrize("model", SHIPPED_MODELS, ids=["1024px", "full_res"])
+def test_shipped_model_quality(tmp_path, model):
     pytest.importorskip("mujoco")
     from hda.detectors import ClassicalDetector
     from hda.train.evaluate import evaluate_detectors
     from sim.dataset import split_of_seed
-    from sim.ship_model import EVAL_SEEDS, evaluation_set
+    from sim.ship_model import EVAL_SEEDS, evaluation_set, model_frame_px
 
+    floors_file = model.parent / "quality_floors.json"
+    assert model.is_file() and floors_file.is_file(), "ship it with `lander ship-model`"
+    f = json.loads(floors_file.read_text())
     assert all(split_of_seed(s) == "test" for s in EVAL_SEEDS)
+    size = model_frame_px(model)
+    assert f"at {size[0]} x {size[1]}" in f["measured_on"] or size == (1024, 768)
     res = evaluate_detectors(
-        evaluation_set(tmp_path),
-        {"network": NetworkDetector(intra_op_threads=1), "classical": ClassicalDetector()},
+        evaluation_set(tmp_path, size),
+        {
+            "network": NetworkDetector(model, intra_op_threads=1),
+            "classical": ClassicalDetector(),
+        },
     )
     net, cla = res["network"], res["classical"]
-    f = QUALITY_FLOORS
     assert net["safe_precision"] >= f["safe_precision"], net["safe_precision"]
     # The operating point is chosen for clear VFDE-sized sites: keep both sides of it.
     for key in ("site_precision", "site_recall"):
-        assert net[key] >= f[key], (key, net[key])
+        assert f[key] is not None and net[key] >= f[key], (key, net[key])
     for name, floor in f["iou"].items():
         assert net["iou"][name] >= floor, (name, net["iou"][name])
     r = net["rock_recall"]["over_1.0m"]

@@ -120,14 +120,19 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
 
 
 # paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks, the image
-# terms (2026-12-22): network 16 / 20, with the paper's J 16.
-PAPER_TOP_SITE_SAFE_OF_20 = {"network": 15, "network_paper_j": 15}
+# terms (2026-12-22): network 16 / 20, with the paper's J 16; 2026-12-24: network 17, the
+# network of the paper's camera on the full frame (hda/models/full_res) 18.
+PAPER_TOP_SITE_SAFE_OF_20 = {"network": 15, "network_paper_j": 15, "network_full_res": 17}
+FULL_RES = (
+    "network_full_res",
+    {"detector": "network", "network_model": "hda/models/full_res/hazard_mnv2.onnx"},
+)
 
 
 @pytest.mark.slow
 def test_paper_top_site_truly_safe_for_most_of_20_seeds():
     runs = [
-        top_site_truly_safe(k, "network", PAPER_J, scenario="scenarios/paper.yaml")
+        top_site_truly_safe(k, "network", PAPER_J, FULL_RES, scenario="scenarios/paper.yaml")
         for k in range(20)
     ]
     n = {d: sum(r[d] for r in runs) for d in runs[0]}

@@ -208,3 +208,33 @@ def test_metrics_only_refuses_no_data_and_a_folder_without_a_test_split_in_one_l
     assert len(err.splitlines()) == 1 and "--data" in err and "test split" in err
     assert "Traceback" not in err
     assert json.loads((tmp_path / "models" / "model_card.json").read_text()) == before
+
+
+def test_a_model_is_measured_at_its_own_camera():
+    """The 1024 px model flies every top-site scenario (it resizes the paper's frames);
+    the model of the paper's camera only the scenario with that camera; a model of a
+    size no scenario has, none."""
+    from hda.network import DEFAULT_MODEL
+    from sim.ship_model import loop_scenarios, model_frame_px
+    from sim.top_site import TOP_SITE_SCENARIOS
+
+    full_res = DEFAULT_MODEL.parent / "full_res" / DEFAULT_MODEL.name
+    assert model_frame_px(DEFAULT_MODEL) == (1024, 768)
+    assert loop_scenarios(DEFAULT_MODEL) == TOP_SITE_SCENARIOS
+    assert model_frame_px(full_res) == (2592, 1944)
+    assert loop_scenarios(full_res) == ("scenarios/paper.yaml",)
+
+
+def test_the_card_states_the_input_policy_of_the_training_size(tmp_path):
+    from sim.ship_model import loop_scenarios, model_frame_px
+
+    run = _trained_run(tmp_path)  # 128 x 96 training images
+    assert model_frame_px(run / "hazard_mnv2.onnx") == (128, 96)
+    assert loop_scenarios(run / "hazard_mnv2.onnx") == ()
+    dest = tmp_path / "models"
+    ship(run, tmp_path / "ds", dest=dest, log=lambda *a: None)
+    text = (dest / "MODEL_CARD.md").read_text()
+    assert "resized to a 128 px long side" in text and "rendered at 128 x 96" in text
+    assert f"--dest {dest}" in text  # the command that made it ships it here again
+    floors = json.loads((dest / "quality_floors.json").read_text())
+    assert "at 128 x 96" in floors["measured_on"]
