@@ -1,24 +1,93 @@
 """Top site truly safe: the HDA's first-ranked site held against the footprint truth.
 
-The site-level figure of the paper-default targets: for each seed of a scenario the
-imaging window is rendered once, the pipeline runs on it with the scenario's HDA settings
-(second looks included) under each variant (a detector, or a set of `HdaConfig` changes),
-and the centre of its top site is judged by `Terrain.footprint` (a VFDE disc within the
-slope and hazard tolerances). Used by the slow tests of tests/loop/test_hda_loop.py and by
-`lander ship-model --loop-seeds N`, which writes the counts into the model card.
+The site-level figure of the paper-default targets: for each run the imaging window is
+rendered once, the pipeline runs on it with the scenario's HDA settings (second looks
+included) under each variant (a detector, or a set of `HdaConfig` changes), and the
+centre of its top site is judged by `Terrain.footprint` (a VFDE disc within the slope and
+hazard tolerances). The runs are a scenario's seeds as `lander run --seed` flies them, or
+the first runs of a campaign with their dispersions as `lander mc` draws them; every
+variant sees the same frames, so two variants compare run by run (`lander sites`). Used
+by the slow tests of tests/loop/test_hda_loop.py and by `lander ship-model --loop-seeds
+N`, which writes the counts into the model card.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, fields, replace
 
 from hda.pipeline import HdaPipeline
 from sim.harness.window import render_imaging_window
-from sim.scenario import load_scenario
+from sim.scenario import ScenarioSpec, load_scenario
 from sim.selectors import HdaSelector
 
 # The scenarios whose top sites the targets count (README, "the paper's system").
 TOP_SITE_SCENARIOS = ("scenarios/hazardous.yaml", "scenarios/low_sun.yaml", "scenarios/paper.yaml")
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of a top-site study: its name, spec, index and terrain seed."""
+
+    label: str
+    spec: ScenarioSpec
+    run_index: int = 0
+    terrain_seed: int | None = None
+
+
+def seed_runs(scenario: str, seeds, overrides=()) -> Iterator[StudyRun]:
+    """The scenario at each seed, undispersed, as `lander run --seed S` flies it."""
+    for seed in seeds:
+        yield StudyRun(f"seed {seed}", load_scenario(scenario, [f"seed={seed}", *overrides]))
+
+
+def campaign_runs(spec: ScenarioSpec, n: int, campaign_seed: int = 0) -> Iterator[StudyRun]:
+    """Runs 0 to n - 1 of `lander mc SCENARIO --seed campaign_seed` with their dispersions."""
+    from sim.campaign.dispersions import sample_run
+
+    for i in range(n):
+        run_spec, _, terrain_seed = sample_run(spec, campaign_seed, i)
+        yield StudyRun(f"run {i}", run_spec, i, terrain_seed)
+
+
+def config_changes(base: ScenarioSpec, variant: ScenarioSpec) -> dict:
+    """The `HdaConfig` fields in which ``variant``'s pipeline differs from ``base``'s."""
+    a, b = HdaSelector.pipeline_config(base), HdaSelector.pipeline_config(variant)
+    return {
+        f.name: getattr(b, f.name) for f in fields(b) if getattr(a, f.name) != getattr(b, f.name)
+    }
+
+
+def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
+    """Per variant, the pipeline's top site on the run's frames and the truth's verdict.
+
+    Args:
+        run: the run (its imaging window is rendered once for all variants).
+        variants: a detector name, or (name, dict of `HdaConfig` changes).
+
+    Returns:
+        name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None,
+        "second_look": the look that found it (None: the strict pass), "reason": why no
+        site}.
+    """
+    frames, built = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
+    out = {}
+    for variant in variants:
+        name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant
+        config = replace(HdaSelector.pipeline_config(run.spec), **changes)
+        res = HdaPipeline(config).run(frames)
+        c = res.sites[0].centre_W if res.sites else None
+        safe = c is not None and bool(
+            built.terrain.footprint(c[0], c[1], radius_m=config.vfde_m / 2).is_safe()
+        )
+        out[name] = {
+            "truly_safe": safe,
+            "site_m": None if c is None else [round(float(c[0]), 2), round(float(c[1]), 2)],
+            "second_look": res.second_look if c is not None else None,
+            "reason": None if c is not None else (res.reason or "no site"),
+        }
+    return out
 
 
 def top_site_truly_safe(
@@ -32,30 +101,30 @@ def top_site_truly_safe(
         scenario: the scenario file.
         overrides: more ``key=value`` scenario overrides (like `--set`).
     """
-    spec = load_scenario(scenario, [f"seed={seed}", *overrides])
-    frames, built = render_imaging_window(spec)
-    out = {}
-    for variant in variants:
-        name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant
-        config = replace(HdaSelector.pipeline_config(spec), **changes)
-        res = HdaPipeline(config).run(frames)
-        c = res.sites[0].centre_W if res.sites else None
-        out[name] = c is not None and bool(
-            built.terrain.footprint(c[0], c[1], radius_m=config.vfde_m / 2).is_safe()
-        )
-    return out
+    (run,) = seed_runs(scenario, [seed], overrides)
+    return {k: v["truly_safe"] for k, v in judge_top_sites(run, *variants).items()}
+
+
+def paired_p_value(better: int, worse: int) -> float:
+    """Two-sided exact sign test (McNemar's) of ``better`` against ``worse`` discordant runs:
+    how often chance alone splits ``better + worse`` runs at least this unevenly."""
+    n = better + worse
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(better, worse) + 1)) / 2**n
+    return min(1.0, 2 * tail)
 
 
 def count_truly_safe(scenario: str, seeds, *variants, overrides=(), log=None) -> dict[str, int]:
     """`top_site_truly_safe` summed over ``seeds``: variant name -> runs whose top site is
     truly safe. ``log`` (if given) gets a line per seed."""
     total: dict[str, int] = {}
-    for seed in seeds:
-        r = top_site_truly_safe(seed, *variants, scenario=scenario, overrides=overrides)
+    for run in seed_runs(scenario, seeds, overrides):
+        r = {k: v["truly_safe"] for k, v in judge_top_sites(run, *variants).items()}
         for name, ok in r.items():
             total[name] = total.get(name, 0) + int(ok)
         if log:
-            log(f"{scenario} seed {seed}: top site truly safe {r}")
+            log(f"{scenario} {run.label}: top site truly safe {r}")
     return total
 
 
@@ -77,3 +146,76 @@ def loop_figures(model, n_seeds: int, scenarios=TOP_SITE_SCENARIOS, overrides=()
             for s in scenarios
         },
     }
+
+
+def study(runs, *variants, log=None) -> dict:
+    """`judge_top_sites` over ``runs``, with the totals (`study_totals`).
+
+    Returns {"runs": [{"run": label, "terrain_seed", <variant>: judge row}, ...],
+    "totals": ...}; ``log`` (if given) gets a line per run.
+    """
+    rows = []
+    for run in runs:
+        judged = judge_top_sites(run, *variants)
+        rows.append({"run": run.label, "terrain_seed": run.terrain_seed, **judged})
+        if log:
+            marks = ", ".join(
+                f"{k} {'safe' if v['truly_safe'] else 'NOT safe' if v['site_m'] else 'no site'}"
+                for k, v in judged.items()
+            )
+            log(f"{run.label}: top site {marks}")
+    names = [v if isinstance(v, str) else v[0] for v in variants]
+    return {"runs": rows, "totals": study_totals(rows, names)}
+
+
+def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
+    """Per variant: runs whose top site is truly safe (95 % Wilson interval), runs with no
+    site, runs whose site a second look found, and, against the first variant, the runs
+    where only this one is safe (``better``), only the first (``worse``) and the sign
+    test's p-value of that split (`paired_p_value`)."""
+    from sim.campaign.stats import wilson_interval
+
+    n = len(rows)
+    out = []
+    for name in names:
+        safe = [r[name]["truly_safe"] for r in rows]
+        first = [r[names[0]]["truly_safe"] for r in rows]
+        k = sum(safe)
+        low, high = wilson_interval(k, n)
+        better = sum(s and not f for s, f in zip(safe, first, strict=True))
+        worse = sum(f and not s for s, f in zip(safe, first, strict=True))
+        out.append(
+            {
+                "variant": name,
+                "n": n,
+                "truly_safe": k,
+                "low": low,
+                "high": high,
+                "no_site": sum(r[name]["site_m"] is None for r in rows),
+                "second_look": sum(r[name]["second_look"] is not None for r in rows),
+                "better": better,
+                "worse": worse,
+                "p_value": paired_p_value(better, worse),
+            }
+        )
+    return out
+
+
+def totals_table(totals: list[dict]) -> str:
+    """The totals as a plain-text table (what `lander sites` prints)."""
+    lines = [
+        f"{'variant':<22} {'truly safe':>10} {'95 % Wilson':>16} {'no site':>8} "
+        f"{'2nd look':>8}  against {totals[0]['variant']}"
+    ]
+    for i, t in enumerate(totals):
+        paired = (
+            "-"
+            if i == 0
+            else f"+{t['better']} / -{t['worse']} runs (sign test p = {t['p_value']:.2f})"
+        )
+        lines.append(
+            f"{t['variant']:<22} {t['truly_safe']:>4} of {t['n']:<3} "
+            f"[{100 * t['low']:5.1f}, {100 * t['high']:5.1f} %] {t['no_site']:>8} "
+            f"{t['second_look']:>8}  {paired}"
+        )
+    return "\n".join(lines)

@@ -14,7 +14,7 @@ import signal
 import sys
 import traceback
 
-from sim.cli import bench, mc, runs, ship, train
+from sim.cli import bench, mc, runs, ship, sites, train
 from sim.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_parsers(sub)  # dataset, train, evaluate, quantize
     ship.add_parsers(sub)  # ship-model
     mc.add_parser(sub)  # mc run, mc report
+    sites.add_parser(sub)  # sites
     return p
 
 

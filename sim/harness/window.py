@@ -19,13 +19,20 @@ from sim.world.labels import TruthLabeller
 from sim.world.physics import Physics
 
 
-def render_imaging_window(spec: ScenarioSpec) -> tuple[list, Built]:
+def render_imaging_window(
+    spec: ScenarioSpec, run_index: int = 0, terrain_seed: int | None = None
+) -> tuple[list, Built]:
     """The imaging window's frames of a scenario, flown open loop as the closed loop would.
+
+    Args:
+        spec: the scenario (for a campaign's run, its dispersed spec).
+        run_index, terrain_seed: the run's index and terrain seed (`sim.world.build.build`;
+            a campaign's run ``i`` has index ``i`` and the terrain seed it drew).
 
     Returns the HDA frames (RGB, K, navigation pose, truth labels) and the built world,
     whose terrain is the truth to compare the HDA's products with.
     """
-    built = build(spec)
+    built = build(spec, run_index, terrain_seed)
     physics = Physics(built.world)
     nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
     cam = Camera(built.world)

@@ -1,0 +1,106 @@
+"""`lander sites` and `sim.top_site`: the top site's verdict against the terrain's truth,
+the campaign's own runs, the paired counts and the sign test."""
+
+import contextlib
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from sim.campaign.dispersions import dispersion_values
+from sim.cli import main
+from sim.scenario import load_scenario
+from sim.top_site import campaign_runs, paired_p_value, study_totals
+from sim.world.build import build
+
+SMALL = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
+
+
+def _disc_is_safe(terrain, x, y, radius_m=5.0, max_slope_deg=10.0, max_height_m=0.3):
+    """The truth's verdict on a disc, computed here from the top surface's nodes: the
+    orthogonal least-squares plane through them (SVD), its slope, the vertical heights off
+    it and the height of every rock with a node in the disc."""
+    g = terrain.fine.with_z(terrain.surface_m)
+    xx, yy = np.meshgrid(g.x_m, g.y_m)
+    inside = (xx - x) ** 2 + (yy - y) ** 2 <= radius_m**2
+    p = np.column_stack([xx[inside], yy[inside], g.z_m[inside]])
+    centred = p - p.mean(axis=0)
+    normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    normal = normal if normal[2] > 0 else -normal
+    slope = np.degrees(np.arccos(normal[2]))
+    dz = (centred @ normal) / normal[2]
+    rocks = terrain.rock_id[inside]
+    rock_h = terrain.rock_h_m[rocks[rocks >= 0]].max(initial=0.0)
+    return slope <= max_slope_deg and max(dz.max(), -dz.min(), rock_h) <= max_height_m
+
+
+def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["sites", "scenarios/hazardous.yaml", "-n", "2", "--seed", "3", *SMALL]
+    argv += ["--variant", "wide:safety_margin_m=1.5", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    result = json.loads((out / "sites.json").read_text())
+    assert [r["run"] for r in result["runs"]] == ["run 0", "run 1"]
+    assert "hda" in printed and "perfect_perception" in printed and "wide" in printed
+
+    spec = load_scenario("scenarios/hazardous.yaml", SMALL[1::2])
+    sited = 0
+    for i, row in enumerate(result["runs"]):
+        # The run is the campaign's: its terrain seed is the one `lander mc --seed 3` draws.
+        assert row["terrain_seed"] == dispersion_values(spec, 3, i)[1]
+        (run,) = [r for j, r in enumerate(campaign_runs(spec, i + 1, 3)) if j == i]
+        terrain = build(run.spec, i, run.terrain_seed).terrain
+        for name in ("hda", "perfect_perception", "wide"):
+            v = row[name]
+            if v["site_m"] is None:
+                assert v["truly_safe"] is False and v["reason"]
+                continue
+            sited += 1
+            assert v["truly_safe"] == _disc_is_safe(terrain, *v["site_m"]), (i, name, v)
+    assert sited >= 3
+    totals = {t["variant"]: t for t in result["totals"]}
+    for name, t in totals.items():
+        assert t["truly_safe"] == sum(r[name]["truly_safe"] for r in result["runs"])
+        assert f"{name:<22} {t['truly_safe']:>4} of 2" in printed
+
+
+def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "study"
+    for variant, words in [
+        ("x:no_such_key=1", ["--variant", "x", "no_such_key"]),
+        ("x:latency_s=1.0", ["--variant", "x", "changes nothing"]),
+        ("hda:vfde_m=12", ["--variant", "hda", "twice"]),
+        ("x", ["--variant", "NAME:KEY=VALUE"]),
+    ]:
+        argv = ["sites", "scenarios/hazardous.yaml", "--variant", variant, "--out", str(out)]
+        with pytest.raises(SystemExit) if variant == "x" else contextlib.nullcontext():
+            assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and all(w in err for w in words), err
+        assert not out.exists()
+
+
+def test_the_sign_test_matches_scipys_binomial_test():
+    for better, worse in [(0, 0), (3, 0), (5, 2), (1, 9), (12, 12), (30, 4)]:
+        n = better + worse
+        want = 1.0 if n == 0 else binomtest(better, n, 0.5).pvalue
+        assert paired_p_value(better, worse) == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_totals_count_the_runs_where_only_one_variant_is_right():
+    def row(a, b):
+        site = [0.0, 0.0]
+        return {
+            "a": {"truly_safe": a, "site_m": site, "second_look": None},
+            "b": {"truly_safe": b, "site_m": None if not b else site, "second_look": "least_bad"},
+        }
+
+    rows = [row(True, True), row(True, False), row(False, True), row(False, True), row(1, 1)]
+    a, b = study_totals(rows, ["a", "b"])
+    assert (a["truly_safe"], b["truly_safe"]) == (3, 4)
+    assert (b["better"], b["worse"]) == (2, 1) and (a["better"], a["worse"]) == (0, 0)
+    assert b["no_site"] == 1 and b["second_look"] == 5 and a["second_look"] == 0
+    assert b["p_value"] == pytest.approx(binomtest(2, 3, 0.5).pvalue)
+    assert a["low"] < 3 / 5 < a["high"]
