@@ -69,7 +69,8 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
     Returns:
         name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None,
         "second_look": the look that found it (None: the strict pass), "reason": why no
-        site}.
+        site, "truth": the site's disc in the truth (slope, hazard height: the larger of
+        the relief off its plane and the tallest rock in it) or None}.
     """
     frames, built = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
     out = {}
@@ -78,14 +79,20 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         config = replace(HdaSelector.pipeline_config(run.spec), **changes)
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
-        safe = c is not None and bool(
-            built.terrain.footprint(c[0], c[1], radius_m=config.vfde_m / 2).is_safe()
-        )
+        truth = None if c is None else built.terrain.footprint(c[0], c[1], config.vfde_m / 2)
         out[name] = {
-            "truly_safe": safe,
+            "truly_safe": truth is not None and bool(truth.is_safe()),
             "site_m": None if c is None else [round(float(c[0]), 2), round(float(c[1]), 2)],
             "second_look": res.second_look if c is not None else None,
             "reason": None if c is not None else (res.reason or "no site"),
+            "truth": None
+            if truth is None
+            else {
+                "slope_deg": round(float(truth.slope_deg), 3),
+                "hazard_height_m": round(float(truth.max_hazard_height_m), 3),
+                "relief_m": round(float(truth.relief_m), 3),
+                "rock_height_m": round(float(truth.rock_max_height_m), 3),
+            },
         }
     return out
 
@@ -159,13 +166,19 @@ def study(runs, *variants, log=None) -> dict:
         judged = judge_top_sites(run, *variants)
         rows.append({"run": run.label, "terrain_seed": run.terrain_seed, **judged})
         if log:
-            marks = ", ".join(
-                f"{k} {'safe' if v['truly_safe'] else 'NOT safe' if v['site_m'] else 'no site'}"
-                for k, v in judged.items()
-            )
+            marks = ", ".join(f"{k} {_verdict(v)}" for k, v in judged.items())
             log(f"{run.label}: top site {marks}")
     names = [v if isinstance(v, str) else v[0] for v in variants]
     return {"runs": rows, "totals": study_totals(rows, names)}
+
+
+def _verdict(row: dict) -> str:
+    """'safe', 'NOT safe' or 'no site', with the truth's hazard height and slope."""
+    t = row["truth"]
+    if t is None:
+        return "no site"
+    word = "safe" if row["truly_safe"] else "NOT safe"
+    return f"{word} ({t['hazard_height_m']:.2f} m, {t['slope_deg']:.1f} deg)"
 
 
 def study_totals(rows: list[dict], names: list[str]) -> list[dict]:

@@ -17,10 +17,10 @@ from sim.world.build import build
 SMALL = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
 
 
-def _disc_is_safe(terrain, x, y, radius_m=5.0, max_slope_deg=10.0, max_height_m=0.3):
-    """The truth's verdict on a disc, computed here from the top surface's nodes: the
-    orthogonal least-squares plane through them (SVD), its slope, the vertical heights off
-    it and the height of every rock with a node in the disc."""
+def _disc_truth(terrain, x, y, radius_m=5.0):
+    """The truth of a disc, computed here from the top surface's nodes: the orthogonal
+    least-squares plane through them (SVD), its slope, the vertical heights off it and the
+    height of every rock with a node in the disc: (slope_deg, hazard_height_m)."""
     g = terrain.fine.with_z(terrain.surface_m)
     xx, yy = np.meshgrid(g.x_m, g.y_m)
     inside = (xx - x) ** 2 + (yy - y) ** 2 <= radius_m**2
@@ -32,7 +32,7 @@ def _disc_is_safe(terrain, x, y, radius_m=5.0, max_slope_deg=10.0, max_height_m=
     dz = (centred @ normal) / normal[2]
     rocks = terrain.rock_id[inside]
     rock_h = terrain.rock_h_m[rocks[rocks >= 0]].max(initial=0.0)
-    return slope <= max_slope_deg and max(dz.max(), -dz.min(), rock_h) <= max_height_m
+    return slope, max(dz.max(), -dz.min(), rock_h)
 
 
 def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, capsys):
@@ -55,10 +55,13 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
         for name in ("hda", "perfect_perception", "wide"):
             v = row[name]
             if v["site_m"] is None:
-                assert v["truly_safe"] is False and v["reason"]
+                assert v["truly_safe"] is False and v["reason"] and v["truth"] is None
                 continue
             sited += 1
-            assert v["truly_safe"] == _disc_is_safe(terrain, *v["site_m"]), (i, name, v)
+            slope_deg, height_m = _disc_truth(terrain, *v["site_m"])
+            assert v["truth"]["slope_deg"] == pytest.approx(slope_deg, abs=0.01)
+            assert v["truth"]["hazard_height_m"] == pytest.approx(height_m, abs=2e-3)
+            assert v["truly_safe"] == (slope_deg <= 10.0 and height_m <= 0.3), (i, name, v)
     assert sited >= 3
     totals = {t["variant"]: t for t in result["totals"]}
     for name, t in totals.items():
