@@ -9,6 +9,7 @@ from sim.cli.common import EXIT_OK, add_scenario_args, check_out_dir, int_at_lea
 from sim.errors import InputError
 
 _MAX_RUNS = 10_000
+_RESERVED = ("run", "terrain_seed")  # the other keys of a sites.json row
 
 
 def variant_arg(text: str) -> tuple[str, list[str]]:
@@ -87,6 +88,10 @@ def cmd_sites(args) -> int:
     for name, sets in args.variants:
         if name in [n for n, _ in variants] + [n for n, _ in variant_specs]:
             raise InputError("--variant", name, "names a variant twice")
+        if name in _RESERVED:
+            raise InputError(
+                "--variant", name, f"is a column of sites.json: not one of {_RESERVED}"
+            )
         try:
             variant_specs.append((name, load_scenario(args.scenario, args.overrides + sets)))
         except InputError as e:

@@ -75,6 +75,7 @@ def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_p
         ("x:no_such_key=1", ["--variant", "x", "no_such_key"]),
         ("x:latency_s=1.0", ["--variant", "x", "changes nothing"]),
         ("hda:vfde_m=12", ["--variant", "hda", "twice"]),
+        ("run:vfde_m=12", ["--variant", "run", "column"]),
         ("x", ["--variant", "NAME:KEY=VALUE"]),
     ]:
         argv = ["sites", "scenarios/hazardous.yaml", "--variant", variant, "--out", str(out)]
@@ -107,3 +108,17 @@ def test_totals_count_the_runs_where_only_one_variant_is_right():
     assert b["no_site"] == 1 and b["second_look"] == 5 and a["second_look"] == 0
     assert b["p_value"] == pytest.approx(binomtest(2, 3, 0.5).pvalue)
     assert a["low"] < 3 / 5 < a["high"]
+
+
+def test_lander_sites_nominal_counts_what_the_slow_tests_count(tmp_path, capsys):
+    from sim.top_site import count_truly_safe
+
+    out = tmp_path / "study"
+    argv = ["sites", "scenarios/hazardous.yaml", "--nominal", "-n", "1", "--seed", "4", *SMALL]
+    assert main(argv + ["--no-perfect-perception", "--out", str(out)]) == 0
+    (row,) = json.loads((out / "sites.json").read_text())["runs"]
+    assert row["run"] == "seed 4" and row["terrain_seed"] is None
+    assert set(row) == {"run", "terrain_seed", "hda"}
+    counted = count_truly_safe("scenarios/hazardous.yaml", [4], ("hda", {}), overrides=SMALL[1::2])
+    assert counted["hda"] == int(row["hda"]["truly_safe"])
+    assert "seed 4: top site hda" in capsys.readouterr().out
