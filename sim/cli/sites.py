@@ -19,12 +19,24 @@ def variant_arg(text: str) -> tuple[str, list[str]]:
     if not sep or not name.strip() or not rest.strip():
         raise argparse.ArgumentTypeError(f"want NAME:KEY=VALUE[,KEY=VALUE...], got {text!r}")
     sets = []
-    for item in rest.split(","):
+    for item in _top_level_split(rest):
         key, eq, value = item.partition("=")
         if not eq or not key.strip():
             raise argparse.ArgumentTypeError(f"want KEY=VALUE in {text!r}, got {item!r}")
         sets.append(f"hda.{key.strip()}={value}")
     return name.strip(), sets
+
+
+def _top_level_split(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets and braces (a YAML list stays whole:
+    ``second_looks=[shadow_verified,least_bad]``)."""
+    parts, depth, start = [], 0, 0
+    for i, c in enumerate(text):
+        depth += (c in "[{") - (c in "]}")
+        if c == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    return [*parts, text[start:]]
 
 
 def add_parser(sub) -> None:

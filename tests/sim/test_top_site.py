@@ -86,6 +86,14 @@ def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_p
         assert not out.exists()
 
 
+def test_a_variant_keeps_a_yaml_list_whole():
+    from sim.cli.sites import variant_arg
+
+    name, sets = variant_arg("one:second_looks=[shadow_verified,least_bad],vfde_m=12")
+    assert name == "one"
+    assert sets == ["hda.second_looks=[shadow_verified,least_bad]", "hda.vfde_m=12"]
+
+
 def test_the_sign_test_matches_scipys_binomial_test():
     for better, worse in [(0, 0), (3, 0), (5, 2), (1, 9), (12, 12), (30, 4)]:
         n = better + worse
