@@ -155,12 +155,15 @@ def loop_figures(model, n_seeds: int, scenarios=TOP_SITE_SCENARIOS, overrides=()
     }
 
 
-def study(runs, *variants, log=None) -> dict:
+def study(runs, *variants, log=None, save=None) -> dict:
     """`judge_top_sites` over ``runs``, with the totals (`study_totals`).
 
     Returns {"runs": [{"run": label, "terrain_seed", <variant>: judge row}, ...],
-    "totals": ...}; ``log`` (if given) gets a line per run.
+    "totals": ..., "complete": True}; ``log`` (if given) gets a line per run; ``save``
+    (if given) gets the result so far after every run, with "complete": False until the
+    last, so an interrupted study keeps the runs it has judged.
     """
+    names = [v if isinstance(v, str) else v[0] for v in variants]
     rows = []
     for run in runs:
         judged = judge_top_sites(run, *variants)
@@ -168,8 +171,9 @@ def study(runs, *variants, log=None) -> dict:
         if log:
             marks = ", ".join(f"{k} {_verdict(v)}" for k, v in judged.items())
             log(f"{run.label}: top site {marks}")
-    names = [v if isinstance(v, str) else v[0] for v in variants]
-    return {"runs": rows, "totals": study_totals(rows, names)}
+        if save:
+            save({"runs": rows, "totals": study_totals(rows, names), "complete": False})
+    return {"runs": rows, "totals": study_totals(rows, names), "complete": True}
 
 
 def _verdict(row: dict) -> str:

@@ -122,17 +122,24 @@ def cmd_sites(args) -> int:
         runs = seed_runs(args.scenario, seeds, args.overrides)
     else:
         runs = campaign_runs(spec, args.runs, args.seed)
-    result = study(runs, *variants, log=lambda line: print(line, flush=True))
+    how = {
+        "scenario": args.scenario,
+        "overrides": args.overrides,
+        "runs": args.runs,
+        "seed": args.seed,
+        "nominal": args.nominal,
+    }
+    described = {name: {k: repr(v) for k, v in ch.items()} for name, ch in variants}
+
+    def save(result):  # after every run: an interrupted study keeps what it has judged
+        atomic_write_json(out_dir / "sites.json", {**result, "how": how, "variants": described})
+
+    def log(line):
+        print(line, flush=True)
+
+    result = study(runs, *variants, log=log, save=save if out_dir is not None else None)
     print(totals_table(result["totals"]))
     if out_dir is not None:
-        result["variants"] = {name: {k: repr(v) for k, v in ch.items()} for name, ch in variants}
-        result["how"] = {
-            "scenario": args.scenario,
-            "overrides": args.overrides,
-            "runs": args.runs,
-            "seed": args.seed,
-            "nominal": args.nominal,
-        }
-        atomic_write_json(out_dir / "sites.json", result)
+        save(result)
         print(f"wrote {out_dir / 'sites.json'}")
     return EXIT_OK

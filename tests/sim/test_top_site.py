@@ -42,7 +42,7 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
     assert main(argv) == 0
     printed = capsys.readouterr().out
     result = json.loads((out / "sites.json").read_text())
-    assert [r["run"] for r in result["runs"]] == ["run 0", "run 1"]
+    assert [r["run"] for r in result["runs"]] == ["run 0", "run 1"] and result["complete"]
     assert "hda" in printed and "perfect_perception" in printed and "wide" in printed
 
     spec = load_scenario("scenarios/hazardous.yaml", SMALL[1::2])
@@ -67,6 +67,28 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
     for name, t in totals.items():
         assert t["truly_safe"] == sum(r[name]["truly_safe"] for r in result["runs"])
         assert f"{name:<22} {t['truly_safe']:>4} of 2" in printed
+
+
+def test_an_interrupted_study_keeps_the_runs_it_has_judged(tmp_path, monkeypatch, capsys):
+    import sim.top_site as top_site
+
+    judge = top_site.judge_top_sites
+    calls = []
+
+    def judge_then_stop(run, *variants):
+        calls.append(run.label)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # Ctrl-C during the second run
+        return judge(run, *variants)
+
+    monkeypatch.setattr(top_site, "judge_top_sites", judge_then_stop)
+    out = tmp_path / "study"
+    argv = ["sites", "scenarios/hazardous.yaml", "-n", "3", *SMALL, "--no-perfect-perception"]
+    assert main(argv + ["--out", str(out)]) == 130
+    saved = json.loads((out / "sites.json").read_text())
+    assert saved["complete"] is False and [r["run"] for r in saved["runs"]] == ["run 0"]
+    assert saved["totals"][0]["n"] == 1 and saved["how"]["runs"] == 3
+    assert [p.name for p in out.iterdir()] == ["sites.json"]  # no temporary file left
 
 
 def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_path, capsys):
