@@ -116,6 +116,13 @@ def cmd_sites(args) -> int:
         if not changes:
             raise InputError("--variant", name, "changes nothing in the HDA pipeline")
         variants.append((name, changes))
+    if not args.nominal:  # as `lander mc` does: a range end no run could fly is bad input
+        from sim.campaign.dispersions import check_dispersion_ranges
+
+        try:
+            check_dispersion_ranges(spec)
+        except InputError as e:
+            raise InputError(args.scenario, e.key, e.message) from None
     out_dir = check_out_dir(args.out) if args.out else None
     if args.nominal:
         seeds = range(args.seed, args.seed + args.runs)

@@ -50,7 +50,7 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
     for i, row in enumerate(result["runs"]):
         # The run is the campaign's: its terrain seed is the one `lander mc --seed 3` draws.
         assert row["terrain_seed"] == dispersion_values(spec, 3, i)[1]
-        (run,) = [r for j, r in enumerate(campaign_runs(spec, i + 1, 3)) if j == i]
+        run = list(campaign_runs(spec, i + 1, 3))[i]
         terrain = build(run.spec, i, run.terrain_seed).terrain
         for name in ("hda", "perfect_perception", "wide"):
             v = row[name]
@@ -99,8 +99,11 @@ def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_p
         ("hda:vfde_m=12", ["--variant", "hda", "twice"]),
         ("run:vfde_m=12", ["--variant", "run", "column"]),
         ("x", ["--variant", "NAME:KEY=VALUE"]),
+        ("y:vfde_m=12", ["scenarios/hazardous.yaml", "dispersions.sun_elevation_deg", "90"]),
     ]:
         argv = ["sites", "scenarios/hazardous.yaml", "--variant", variant, "--out", str(out)]
+        if variant.startswith("y:"):  # a dispersion range whose end no run could fly
+            argv += ["--set", "dispersions.sun_elevation_deg=[10, 95]"]
         with pytest.raises(SystemExit) if variant == "x" else contextlib.nullcontext():
             assert main(argv) == 2
         err = capsys.readouterr().err.strip()
