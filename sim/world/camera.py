@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import mujoco  # MUJOCO_GL is set before this, by importing the `sim` package
 import numpy as np
 
-from sim.world.model import World
+from sim.world.model import TERRAIN_GEOM_GROUP, World
 
 # MuJoCo camera axes -> OpenCV camera axes: x stays, y and z flip.
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -73,7 +73,7 @@ class RenderedFrame:
 
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_m: np.ndarray  # (H, W) float32 planar z-depth; sky/no hit ~ zfar
-    seg_geom: np.ndarray  # (H, W) int32 geom id, -1 background
+    seg_geom: np.ndarray  # (H, W) int32 id of the geom seen, -1: terrain or background
     pose: CameraPose
     K: np.ndarray
     t_s: float
@@ -101,7 +101,7 @@ class Shot:
 
     def rgb(self) -> np.ndarray:
         """The (H, W, 3) uint8 image (waits for the RGB pass)."""
-        return self._rgb.result()
+        return self._rgb.result()[0]
 
     def frame(self) -> RenderedFrame:
         """The frame with its truth passes, if any were asked for (waits for them)."""
@@ -123,8 +123,12 @@ class Camera:
     """Off-screen renderer of the lander's camera: one GL context on one render thread.
 
     Each shot is two passes at most: RGB (the lit scene, shadows baked into the
-    texture) and, for the truth, one segmentation pass whose depth buffer is the depth
-    image (mujoco.Renderer draws the same flat-colour scene twice for the two).
+    texture), whose depth buffer is the depth image, and, for the truth, a segmentation
+    pass of every geom but the terrain's heightfields: the rocks and the lander, a few
+    thousand triangles against the heightfield's 1.8 M, so it costs next to nothing. A
+    geom id counts where that pass's depth is the RGB pass's (nothing nearer hides it);
+    the rest is terrain or sky (-1). Depth and ids are bit for bit mujoco.Renderer's
+    depth and segmentation passes, the terrain's ids set to -1 (tested).
 
     Args:
         world: the compiled world.
@@ -138,6 +142,8 @@ class Camera:
         self.width_px, self.height_px = cam.width_px, cam.height_px
         self.K = intrinsics(world)
         self._option = mujoco.MjvOption()
+        self._truth_option = mujoco.MjvOption()
+        self._truth_option.geomgroup[TERRAIN_GEOM_GROUP] = 0
         self._mjv_camera = mujoco.MjvCamera()
         self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._mjv_camera.fixedcamid = world.camera_id
@@ -168,15 +174,13 @@ class Camera:
         """
         if self._closed:
             raise RuntimeError("the camera is closed")
-        scene = mujoco.MjvScene(self.world.model, maxgeom=_MAX_GEOM)
-        mujoco.mjv_updateScene(
-            self.world.model, data, self._option, None, self._mjv_camera,
-            mujoco.mjtCatBit.mjCAT_ALL.value, scene,
-        )  # fmt: skip
         pose = camera_pose(self.world, data)
         # Every RGB pass goes before any truth pass: the HDA waits for the pixels only.
-        rgb = self._thread.submit(_FIRST, self._render_rgb, scene)
-        passes = self._thread.submit(_AFTER, self._render_truth, scene) if truth else None
+        rgb = self._thread.submit(_FIRST, self._render_rgb, self._scene(data), truth)
+        passes = None
+        if truth:  # reads the RGB pass's depth, which it runs after
+            scene = self._scene(data, self._truth_option)
+            passes = self._thread.submit(_AFTER, self._render_truth, scene, rgb)
         shot = Shot(pose, self.K, t_s, rgb, passes, None)
         if then is not None:
             # Jobs of one priority run in order, so the frame is complete when it runs.
@@ -187,6 +191,15 @@ class Camera:
     def render(self, data: mujoco.MjData, t_s: float, truth: bool = True) -> RenderedFrame:
         """Render RGB and, with ``truth``, depth and segmentation; wait for them."""
         return self.shoot(data, t_s, truth).frame()
+
+    def _scene(self, data: mujoco.MjData, option: mujoco.MjvOption | None = None):
+        """The scene of ``data``'s state now, as ``option`` shows it (default: all)."""
+        scene = mujoco.MjvScene(self.world.model, maxgeom=_MAX_GEOM)
+        mujoco.mjv_updateScene(
+            self.world.model, data, option or self._option, None, self._mjv_camera,
+            mujoco.mjtCatBit.mjCAT_ALL.value, scene,
+        )  # fmt: skip
+        return scene
 
     def wait_ready(self) -> None:
         """Wait until the uploads queued so far are done (the first frame can render)."""
@@ -251,33 +264,36 @@ class Camera:
         for tid in range(self.world.model.ntex):
             mujoco.mjr_uploadTexture(self.world.model, self._mjr_context, tid)
 
-    def _render_rgb(self, scene: mujoco.MjvScene) -> np.ndarray:
+    def _render_rgb(
+        self, scene: mujoco.MjvScene, depth: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The RGB image and, with ``depth``, the raw depth buffer (GL rows, bottom-up)."""
         t0 = time.perf_counter()
         mujoco.mjr_render(self._rect, scene, self._mjr_context)
         rgb = np.empty((self.height_px, self.width_px, 3), np.uint8)
-        mujoco.mjr_readPixels(rgb, None, self._rect, self._mjr_context)
+        z = np.empty((self.height_px, self.width_px), np.float32) if depth else None
+        mujoco.mjr_readPixels(rgb, z, self._rect, self._mjr_context)
         self.busy_s["render_s"] += time.perf_counter() - t0
-        return np.flipud(rgb).copy()  # GL rows run bottom-up
+        return np.flipud(rgb).copy(), z  # GL rows run bottom-up
 
-    def _render_truth(self, scene: mujoco.MjvScene) -> tuple[np.ndarray, np.ndarray]:
-        """Depth (m) and geom ids from one flat-colour pass (segment ids as colours)."""
+    def _render_truth(
+        self, scene: mujoco.MjvScene, rgb_pass: Future
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (m) from the RGB pass's depth buffer, and geom ids from a flat-colour
+        pass of the scene without the terrain (segment ids as colours): a geom is seen
+        where nothing in the full scene is nearer than it."""
         t0 = time.perf_counter()
-        flags = scene.flags.copy()
+        z_all = rgb_pass.result()[1]  # done: the same thread ran it first
         scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
-        try:
-            mujoco.mjr_render(self._rect, scene, self._mjr_context)
-        finally:
-            scene.flags[:] = flags
+        mujoco.mjr_render(self._rect, scene, self._mjr_context)
         ids = np.empty((self.height_px, self.width_px, 3), np.uint8)
-        z = np.empty((self.height_px, self.width_px), np.float32)
-        mujoco.mjr_readPixels(ids, z, self._rect, self._mjr_context)
-        depth_m, seg = (
-            np.flipud(self._metric_depth(z)).copy(),
-            np.flipud(_geom_ids(ids, scene)).copy(),
-        )
+        z_geoms = np.empty((self.height_px, self.width_px), np.float32)
+        mujoco.mjr_readPixels(ids, z_geoms, self._rect, self._mjr_context)
+        depth_m = self._metric_depth(z_all)
+        seg = np.where(self._metric_depth(z_geoms) <= depth_m, _geom_ids(ids, scene), -1)
         self.busy_s["render_s"] += time.perf_counter() - t0
-        return depth_m, seg
+        return np.flipud(depth_m).copy(), np.flipud(seg).astype(np.int32)
 
     def _metric_depth(self, z: np.ndarray) -> np.ndarray:
         """Planar depth (m) from the reversed-Z depth buffer, as mujoco.Renderer does."""

@@ -30,6 +30,8 @@ CAMERA_NAME = "navcam"
 _LEG_ANGLES_DEG = (45.0, 135.0, 225.0, 315.0)  # legs between the axes: the camera sees past them
 _COARSE_DROP_M = 3.0  # coarse field sits this far below the fine one where they overlap
 _TEXTURE_PX = 2048
+# The heightfields' geom group: the camera's truth pass leaves it out (sim.world.camera).
+TERRAIN_GEOM_GROUP = 2
 _SHADOW_ALBEDO_FACTOR = 0.06  # shadowed regolith keeps only a little scattered light
 
 
@@ -311,9 +313,9 @@ def _world_xml(
            pos="{_v(sun_pos)}" dir="{_v(-sun)}" diffuse="1.1 1.1 1.1" specular="0 0 0"
            ambient="0.03 0.03 0.03"/>
     <geom name="coarse" type="hfield" hfield="coarse" pos="{_v(coarse_pos)}"
-          material="regolith_coarse" contype="1" conaffinity="2"/>
+          material="regolith_coarse" contype="1" conaffinity="2" group="{TERRAIN_GEOM_GROUP}"/>
     <geom name="fine" type="hfield" hfield="fine" pos="{_v(fine_pos)}"
-          material="regolith_fine" contype="1" conaffinity="2"/>
+          material="regolith_fine" contype="1" conaffinity="2" group="{TERRAIN_GEOM_GROUP}"/>
     {rock_xml}
     {lander_xml}
   </worldbody>

@@ -222,9 +222,11 @@ def test_truth_labels_are_made_only_where_something_reads_them(monkeypatch):
     calls, passes = [], []
     real, rgb, truth = TruthLabeller.label, Camera._render_rgb, Camera._render_truth
     monkeypatch.setattr(TruthLabeller, "label", lambda self, *a: calls.append(1) or real(self, *a))
-    monkeypatch.setattr(Camera, "_render_rgb", lambda self, s: passes.append("rgb") or rgb(self, s))
     monkeypatch.setattr(
-        Camera, "_render_truth", lambda self, s: passes.append("truth") or truth(self, s)
+        Camera, "_render_rgb", lambda self, *a: passes.append("rgb") or rgb(self, *a)
+    )
+    monkeypatch.setattr(
+        Camera, "_render_truth", lambda self, *a: passes.append("truth") or truth(self, *a)
     )
     net = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=hda", "hda.detector=network")
     assert not calls and net["hda"]["frames"]["delivered"] == 3

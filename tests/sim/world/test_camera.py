@@ -8,6 +8,7 @@ from hda import labels as L
 from sim.world.build import build
 from sim.world.camera import Camera
 from sim.world.labels import TruthLabeller
+from sim.world.model import TERRAIN_GEOM_GROUP
 from sim.world.physics import Physics
 from tests.sim.conftest import small_spec
 
@@ -136,9 +137,13 @@ def test_same_seed_gives_identical_terrain_and_image_different_seed_differs():
 
 
 def _renderer_passes(built, data):
-    """RGB, depth and geom ids from mujoco.Renderer's own three passes (the reference)."""
+    """RGB, depth and geom ids from mujoco.Renderer's own three passes (the reference),
+    the terrain's ids set to -1, and how many pixels of the segmentation of the scene
+    without its terrain the terrain hides."""
     cam = built.world.spec.camera
     r = mujoco.Renderer(built.world.model, cam.height_px, cam.width_px)
+    no_terrain = mujoco.MjvOption()
+    no_terrain.geomgroup[TERRAIN_GEOM_GROUP] = 0
     try:
         r.update_scene(data, camera=built.world.camera_id)
         rgb = r.render().copy()
@@ -148,20 +153,33 @@ def _renderer_passes(built, data):
         r.disable_depth_rendering()
         r.enable_segmentation_rendering()
         r.update_scene(data, camera=built.world.camera_id)
-        s = r.render()
+        s = r.render().copy()
+        r.update_scene(data, camera=built.world.camera_id, scene_option=no_terrain)
+        s_geoms = r.render().copy()
     finally:
         r.close()
-    return rgb, depth, np.where(s[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), s[..., 0], -1)
+
+    def ids(s):
+        return np.where(s[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), s[..., 0], -1)
+
+    terrain = np.isin(ids(s), [built.world.model.geom(n).id for n in ("coarse", "fine")])
+    hidden = int((terrain & (ids(s_geoms) >= 0)).sum())
+    return rgb, depth, np.where(terrain, -1, ids(s)), hidden
 
 
-def test_camera_thread_gives_mujoco_renderers_pixels_from_one_truth_pass():
+def test_camera_thread_gives_mujoco_renderers_pixels_from_its_two_passes():
     """The render thread's context made with 2 x 2 heightfields and 1 x 1 textures, the
     real ones uploaded after (by build(camera=True) after painting, or at once on a
-    painted world), and depth and ids read from one segmentation pass: bit for bit what
-    mujoco.Renderer gives with three passes on a plain build."""
-    spec = small_spec("camera.width_px=320", "camera.height_px=240")
+    painted world), depth read from the RGB pass and geom ids from a segmentation pass
+    without the terrain, kept where the terrain hides nothing: bit for bit what
+    mujoco.Renderer gives with three passes on a plain build, rocks hidden behind the
+    terrain included."""
+    spec = small_spec(
+        *_SPEC[:2], "terrain.rocks.abundance_k=0.1", *_SPEC[3:5],
+        "camera.width_px=640", "camera.height_px=480",
+    )  # fmt: skip
     ref_built = build(spec)
-    rgb, depth, seg = _renderer_passes(ref_built, Physics(ref_built.world).data)
+    rgb, depth, seg, hidden = _renderer_passes(ref_built, Physics(ref_built.world).data)
     built = build(spec, camera=True)
     painted = Camera(ref_built.world)
     try:
@@ -172,7 +190,8 @@ def test_camera_thread_gives_mujoco_renderers_pixels_from_one_truth_pass():
     finally:
         built.camera.close()
         painted.close()
-    assert rgb.std() > 5 and (seg >= 0).mean() > 0.5  # a textured scene, mostly terrain
+    # A textured scene with rocks, some behind the terrain (the depth test matters).
+    assert rgb.std() > 5 and (seg >= 0).sum() > 1000 and hidden > 100
     for frame in frames:
         np.testing.assert_array_equal(frame.rgb, rgb)
         np.testing.assert_array_equal(frame.depth_m, depth)
