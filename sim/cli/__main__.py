@@ -1,8 +1,6 @@
 """``python -m sim.cli ARGS``: the same as ``lander ARGS``."""
 
-import sys
-
-from sim.cli.app import main
+from sim.cli.app import console_main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -12,7 +12,9 @@ import argparse
 import os
 import signal
 import sys
+import threading
 import traceback
+from typing import NoReturn
 
 from sim.cli import bench, mc, runs, ship, sites, train
 from sim.cli.common import (
@@ -49,8 +51,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def console_main() -> NoReturn:
+    """The `lander` console script (and ``python -m sim.cli``): `main`, then exit.
+
+    A command that has closed everything it wrote (``quick_exit`` in its defaults:
+    `lander run`) and left no thread running ends the process without the
+    interpreter's teardown, which only frees memory: the world, the network, the GL
+    and solver libraries, about 0.1 s of the main job's wall time."""
+    global _quick_exit
+    _quick_exit = False
+    code = main()
+    if _quick_exit and threading.active_count() == 1:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+_quick_exit = False  # set by `main` when its command asks for it and succeeded
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `lander` console script."""
+    """Parse ``argv`` (default: the command line), run the command; its exit status."""
+    global _quick_exit
     parser = build_parser()
     # `lander mc SCENARIO` = `lander mc run SCENARIO`
     args = parser.parse_args(mc.expand_shorthand(sys.argv[1:] if argv is None else argv))
@@ -59,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread (an embedding caller): leave signals alone
         previous = None
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        _quick_exit = code == 0 and getattr(args, "quick_exit", False)
+        return code
     except InputError as e:
         print_error(str(e))
         return EXIT_INPUT

@@ -73,7 +73,7 @@ def add_parsers(sub) -> None:
     add_scenario_args(s)
     s.add_argument("--seed", type=int, default=None, help=SEED_HELP)
     s.add_argument("--out", default="out/run", help="output folder (summary.json, run.rrd)")
-    s.set_defaults(func=cmd_run)
+    s.set_defaults(func=cmd_run, quick_exit=True)  # everything it writes is closed
 
     s = sub.add_parser("validate", help="check a scenario file")
     add_scenario_args(s)

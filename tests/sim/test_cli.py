@@ -130,3 +130,25 @@ def test_an_interrupted_training_exits_128_plus_the_signal_and_says_resume(
     assert main(argv + ["--steps", "4", "--resume"]) == 143
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "interrupted at step 2" in err and "--resume" in err
+
+
+def test_the_console_script_ends_a_run_at_once_with_its_output_and_files_complete(tmp_path):
+    """`lander run` skips the interpreter's teardown (`console_main`): its outcome line
+    still reaches a pipe and its summary and recording are whole; bad input exits 2."""
+    import json
+
+    from sim.harness.replay import check_recording
+
+    cmd = [sys.executable, "-m", "sim.cli", "run", "scenarios/benign.yaml",
+           "--set", "camera.width_px=320", "--set", "camera.height_px=240",
+           "--out", str(tmp_path / "r")]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.startswith("LANDED") and p.stdout.endswith("\n")
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["success"] and summary["touchdown"]["time_s"] > 0
+    assert check_recording(tmp_path / "r" / "run.rrd") == []
+    bad = subprocess.run([*cmd[:5], "--set", "camera.width_px=-1", "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert bad.returncode == 2 and "camera.width_px" in bad.stderr
+    assert not (tmp_path / "b").exists()
