@@ -19,32 +19,47 @@ from guidance.vehicle import VehicleParams
 
 def quat_to_matrix(q_WB) -> np.ndarray:
     """Rotation matrix R_WB (body to world) from a (w, x, y, z) quaternion."""
-    w, x, y, z = np.asarray(q_WB, float) / np.linalg.norm(q_WB)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
+    return np.array(rotation_rows(q_WB))
+
+
+def rotation_rows(q_WB) -> tuple[tuple[float, float, float], ...]:
+    """The rows of R_WB as floats (the control law runs on 3-vectors, where Python
+    floats are several times quicker than numpy)."""
+    w, x, y, z = (float(v) for v in q_WB)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
     )
 
 
 def thrust_axis_W(q_WB) -> np.ndarray:
     """The body thrust axis z_B expressed in W."""
-    return quat_to_matrix(q_WB)[:, 2]
+    r0, r1, r2 = rotation_rows(q_WB)
+    return np.array([r0[2], r1[2], r2[2]])
 
 
 def tilt_error_B(q_WB, dir_W) -> np.ndarray:
     """Rotation vector (in B, rad) that takes z_B onto the unit vector dir_W."""
-    d_B = quat_to_matrix(q_WB).T @ np.asarray(dir_W, float)
-    d_B = d_B / np.linalg.norm(d_B)
-    axis = np.array([-d_B[1], d_B[0], 0.0])  # z x d_B (np.cross costs 10 x on one pair)
-    s = np.linalg.norm(axis)
-    angle = math.atan2(s, d_B[2])
+    return np.array(_tilt_error_B(rotation_rows(q_WB), dir_W))
+
+
+def _tilt_error_B(rows, dir_W) -> tuple[float, float, float]:
+    """`tilt_error_B` from the rows of R_WB, as floats."""
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    u, v, w = (float(x) for x in dir_W)
+    # d_B = R_WB^T dir_W, normalised
+    x, y, z = a * u + d * v + g * w, b * u + e * v + h * w, c * u + f * v + i * w
+    n = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / n, y / n, z / n
+    s = math.sqrt(y * y + x * x)  # |z_B x d_B|; the axis is (-y, x, 0)
     if s < 1e-12:
         # Aligned, or exactly opposite (then any horizontal axis will do).
-        return np.zeros(3) if d_B[2] > 0 else np.array([math.pi, 0.0, 0.0])
-    return axis / s * angle
+        return (0.0, 0.0, 0.0) if z > 0 else (math.pi, 0.0, 0.0)
+    angle = math.atan2(s, z)
+    return (-y / s * angle, x / s * angle, 0.0)
 
 
 class AttitudeController:
@@ -67,6 +82,7 @@ class AttitudeController:
     ):
         self.vehicle = vehicle
         self.inertia_kgm2 = np.asarray(vehicle.inertia_kgm2, float)
+        self._inertia = tuple(float(v) for v in self.inertia_kgm2)
         self.k_angle_per_s = k_angle_per_s
         self.k_rate_per_s = k_rate_per_s
         self.rate_max_radps = rate_max_radps
@@ -82,20 +98,28 @@ class AttitudeController:
         Returns:
             Torque in B, each component within +-torque_max.
         """
-        err_B = tilt_error_B(q_WB, dir_W)
-        rate_cmd_B = self.k_angle_per_s * err_B
-        rate_cmd_B[2] = 0.0  # yaw held: only damp the yaw rate
-        norm = np.linalg.norm(rate_cmd_B)
+        return np.array(self.torque_B_from_rows(rotation_rows(q_WB), omega_B, dir_W))
+
+    def torque_B_from_rows(self, rows, omega_B, dir_W) -> tuple[float, float, float]:
+        """`torque_B` with R_WB given by its rows (`rotation_rows`), as floats."""
+        ex, ey, _ = _tilt_error_B(rows, dir_W)
+        k = self.k_angle_per_s
+        rx, ry = k * ex, k * ey  # the yaw rate command is 0: yaw held, its rate damped
+        norm = math.sqrt(rx * rx + ry * ry)
         if norm > self.rate_max_radps:
-            rate_cmd_B *= self.rate_max_radps / norm
-        omega_B = np.asarray(omega_B, float)
-        torque = self.inertia_kgm2 * self.k_rate_per_s * (rate_cmd_B - omega_B)
-        # Gyroscopic feed-forward keeps the rate loop linear when spinning.
-        w, h = omega_B, self.inertia_kgm2 * omega_B
-        torque += np.array(
-            [w[1] * h[2] - w[2] * h[1], w[2] * h[0] - w[0] * h[2], w[0] * h[1] - w[1] * h[0]]
-        )
-        peak = np.max(np.abs(torque))
-        if peak > self.vehicle.torque_max_Nm:
-            torque *= self.vehicle.torque_max_Nm / peak
-        return torque
+            scale = self.rate_max_radps / norm
+            rx, ry = rx * scale, ry * scale
+        wx, wy, wz = (float(v) for v in omega_B)
+        ix, iy, iz = self._inertia
+        c = self.k_rate_per_s
+        # Gyroscopic feed-forward (w x I w) keeps the rate loop linear when spinning.
+        hx, hy, hz = ix * wx, iy * wy, iz * wz
+        tx = ix * c * (rx - wx) + (wy * hz - wz * hy)
+        ty = iy * c * (ry - wy) + (wz * hx - wx * hz)
+        tz = iz * c * (0.0 - wz) + (wx * hy - wy * hx)
+        peak = max(abs(tx), abs(ty), abs(tz))
+        limit = self.vehicle.torque_max_Nm
+        if peak > limit:
+            scale = limit / peak
+            tx, ty, tz = tx * scale, ty * scale, tz * scale
+        return tx, ty, tz

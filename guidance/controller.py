@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from guidance.attitude import AttitudeController, quat_to_matrix, thrust_axis_W
+from guidance.attitude import AttitudeController, rotation_rows
 from guidance.divert import DivertPlanner, PlannerConfig
 from guidance.types import Command, NavState, Plan
 from guidance.vehicle import VehicleParams
@@ -44,10 +44,11 @@ _E_Z = np.array([0.0, 0.0, 1.0])
 def approach_hold(nav: NavState, attitude: AttitudeController, gravity_mps2: float) -> Command:
     """Upright, thrust balancing the weight: the lander glides along its line of sight
     (the imaging window, while the camera looks at the ILS)."""
-    R_WB = quat_to_matrix(nav.q_WB)
-    cos_tilt = max(R_WB[2, 2], 0.5)
+    rows = rotation_rows(nav.q_WB)
+    cos_tilt = max(rows[2][2], 0.5)
     thrust_N = nav.mass_kg * gravity_mps2 / cos_tilt
-    return Command(thrust_N, _E_Z.copy(), attitude.torque_B(nav.q_WB, nav.omega_B, _E_Z), "imaging")
+    torque_B = np.array(attitude.torque_B_from_rows(rows, nav.omega_B, _E_Z))
+    return Command(thrust_N, _E_Z.copy(), torque_B, "imaging")
 
 
 class Controller:
@@ -112,6 +113,7 @@ class Controller:
         self._infeasible_in_a_row = 0
         self._replan_wall_s = 0.0  # solver wall time of the run's re-plans
         self._replan_stopped: str | None = None  # why re-planning stopped, if it did
+        self._reference = None  # (plan, t_s, _plan_reference's result) of the last call
 
     # ------------------------------------------------------------------ public API
     def set_target(self, target_W) -> None:
@@ -258,8 +260,12 @@ class Controller:
         return True
 
     def _plan_reference(self, t_s: float):
-        """Plan state (r, v, m) and thrust at time t (closed form inside the interval)."""
+        """Plan state (r, v, m) and thrust at time t (closed form inside the interval);
+        kept for the step that asks twice (is the plan valid, then follow it)."""
         plan = self.plan
+        cached = self._reference
+        if cached is not None and cached[0] is plan and cached[1] == t_s:
+            return cached[2]
         n = plan.n_nodes
         dt = plan.tf_s / n
         # Plain min/max on scalars: np.clip costs more than the rest of the step.
@@ -270,6 +276,7 @@ class Controller:
         r = plan.r_W[k] + plan.v_W[k] * tau + 0.5 * acc_W * tau**2
         v = plan.v_W[k] + acc_W * tau
         m = plan.mass_kg[k] - math.sqrt(thrust_W @ thrust_W) * self.vehicle.mdot_per_N * tau
+        self._reference = (plan, t_s, (r, v, m, thrust_W))
         return r, v, m, thrust_W
 
     def _plan_valid_at(self, nav: NavState) -> bool:
@@ -344,19 +351,20 @@ class Controller:
         return Command(thrust_N, _E_Z.copy(), torque, self.mode, "hover_hold", reason)
 
     def _command(self, nav, thrust_W, mode, fallback=None, reason=None) -> Command:
-        """Limit the desired thrust vector to the cone and throttle range, then command."""
+        """Limit the desired thrust vector to the cone and throttle range, then command.
+
+        On floats: a step's few 3-vector operations cost several times more in numpy."""
         veh = self.vehicle
-        thrust_W = np.asarray(thrust_W, float)
-        horizontal = np.linalg.norm(thrust_W[0:2])
-        vertical = max(thrust_W[2], veh.thrust_min_N * math.cos(veh.max_tilt_rad))
+        tx, ty, tz = (float(v) for v in thrust_W)
+        horizontal = math.sqrt(tx * tx + ty * ty)
+        vertical = max(tz, veh.thrust_min_N * math.cos(veh.max_tilt_rad))
         max_horizontal = vertical * math.tan(veh.max_tilt_rad)
         if horizontal > max_horizontal:
-            thrust_W = np.array([*(thrust_W[0:2] * max_horizontal / horizontal), vertical])
-        else:
-            thrust_W = np.array([thrust_W[0], thrust_W[1], vertical])
-        dir_W = thrust_W / np.linalg.norm(thrust_W)
-        z_B_W = thrust_axis_W(nav.q_WB)
-        along_N = float(thrust_W @ z_B_W)
-        thrust_N = float(np.clip(along_N, veh.thrust_min_N, veh.thrust_max_N))
-        torque = self.attitude.torque_B(nav.q_WB, nav.omega_B, dir_W)
-        return Command(thrust_N, dir_W, torque, mode, fallback, reason)
+            tx, ty = tx * max_horizontal / horizontal, ty * max_horizontal / horizontal
+        norm = math.sqrt(tx * tx + ty * ty + vertical * vertical)
+        dir_W = (tx / norm, ty / norm, vertical / norm)
+        rows = rotation_rows(nav.q_WB)
+        along_N = tx * rows[0][2] + ty * rows[1][2] + vertical * rows[2][2]  # on z_B
+        thrust_N = min(max(along_N, veh.thrust_min_N), veh.thrust_max_N)
+        torque = self.attitude.torque_B_from_rows(rows, nav.omega_B, dir_W)
+        return Command(thrust_N, np.array(dir_W), np.array(torque), mode, fallback, reason)

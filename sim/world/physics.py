@@ -182,9 +182,9 @@ class Physics:
             actual *= self.propellant_kg / burn
             burn = self.propellant_kg
             self.fuel_exhausted = True
-        tau = np.array(torque_B_Nm, float)  # a copy: NaN -> 0, then within the limits
-        tau[np.isnan(tau)] = 0.0
-        np.clip(tau, -self.torque_max_Nm, self.torque_max_Nm, out=tau)
+        # NaN -> 0, then within the limits (on floats: numpy costs more on three values)
+        limit = self.torque_max_Nm
+        tau = [0.0 if t != t else min(max(t, -limit), limit) for t in map(float, torque_B_Nm)]
         d = self._live
         d.ctrl[self._engine] = actual
         d.ctrl[self._torque_idx] = tau

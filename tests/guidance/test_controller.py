@@ -4,13 +4,13 @@ import math
 
 import numpy as np
 import pytest
-from conftest import ILS_COM_W, make_state
 from guidance_sim import RigidBodyLander
 
 from guidance.attitude import AttitudeController, thrust_axis_W
 from guidance.controller import Controller
 from guidance.types import NavState
 from guidance.vehicle import VehicleParams
+from tests.guidance.conftest import ILS_COM_W, make_state
 
 
 def _assert_within_limits(cmd, vehicle):

@@ -3,9 +3,9 @@ out-of-envelope targets, reachability."""
 
 import numpy as np
 import pytest
-from conftest import ILS_COM_W, make_state
 
 from guidance.divert import constraint_violations, integrate_plan, plan_is_valid
+from tests.guidance.conftest import ILS_COM_W, make_state
 
 # 0 to 150 m cross-range, up to 150 m up- or downrange of the ILS.
 DIVERTS_M = [(dx, dy) for dx in (-150.0, 0.0, 150.0) for dy in (0.0, 75.0, 150.0)]

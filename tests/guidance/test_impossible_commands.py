@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ILS_COM_W, make_state
 
 from guidance.controller import Controller
 from guidance.divert import DivertPlanner, PlannerConfig
+from tests.guidance.conftest import ILS_COM_W, make_state
 
 ROOT = Path(__file__).resolve().parents[2]
 NAMED_OUTCOMES = {

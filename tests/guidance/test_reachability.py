@@ -4,11 +4,11 @@ IPOPT iterations, counted (never timed), and leaves the re-planning memory alone
 
 import numpy as np
 import pytest
-from conftest import ILS_COM_W, make_state
 
 from guidance.bench import REACH_SITES_M
 from guidance.bench import plan_state_at as _along
 from guidance.divert import DivertPlanner, PlannerConfig
+from tests.guidance.conftest import ILS_COM_W, make_state
 
 # nominal.yaml's approach: 400 m up, 400 m before the ILS, (7, 4, -7) m/s, full tanks.
 START_V_W = (7.0, 4.0, -7.0)

@@ -7,11 +7,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ILS_COM_W, make_state
 
 from guidance.bench import plan_state_at as _along
 from guidance.divert import DivertPlanner, PlannerConfig, _rk4, plan_is_valid
 from guidance.vehicle import VehicleParams
+from tests.guidance.conftest import ILS_COM_W, make_state
 
 # Measured on the bench's 159 re-plans: 3 to 10 iterations, mean 4.8 (15 before the
 # warm solver started at mu = 1e-8 from a shifted, impulse-preserving guess).
