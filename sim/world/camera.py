@@ -290,10 +290,16 @@ class Camera:
         ids = np.empty((self.height_px, self.width_px, 3), np.uint8)
         z_geoms = np.empty((self.height_px, self.width_px), np.float32)
         mujoco.mjr_readPixels(ids, z_geoms, self._rect, self._mjr_context)
-        depth_m = self._metric_depth(z_all)
-        seg = np.where(self._metric_depth(z_geoms) <= depth_m, _geom_ids(ids, scene), -1)
+        # The depth buffer is reversed (mjDEPTH_ZEROFAR: 0 far, 1 near), as the depth
+        # test compares it: a geom's fragment is the one seen where it is not farther.
+        # Geoms cover a few per cent of the frame: only their pixels are decoded.
+        drawn = np.flatnonzero(z_geoms > 0.0)
+        drawn = drawn[z_geoms.ravel()[drawn] >= z_all.ravel()[drawn]]
+        seg = np.full(self.height_px * self.width_px, -1, np.int32)
+        seg[drawn] = _geom_ids(ids.reshape(-1, 3)[drawn], scene)
+        depth_m = np.flipud(self._metric_depth(z_all)).copy()
         self.busy_s["render_s"] += time.perf_counter() - t0
-        return np.flipud(depth_m).copy(), np.flipud(seg).astype(np.int32)
+        return depth_m, np.flipud(seg.reshape(self.height_px, self.width_px)).copy()
 
     def _metric_depth(self, z: np.ndarray) -> np.ndarray:
         """Planar depth (m) from the reversed-Z depth buffer, as mujoco.Renderer does."""
