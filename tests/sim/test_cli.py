@@ -152,3 +152,21 @@ def test_the_console_script_ends_a_run_at_once_with_its_output_and_files_complet
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode == 2 and "camera.width_px" in bad.stderr
     assert not (tmp_path / "b").exists()
+
+
+def test_the_loop_bench_times_the_command_after_a_warm_up_with_a_byte_code_cache(monkeypatch):
+    """`lander bench loop` times n commands after one untimed run, each with Python's
+    byte-code cache in a temporary folder (written even under PYTHONDONTWRITEBYTECODE)."""
+    import subprocess
+
+    from sim import bench
+
+    calls = []
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: calls.append((cmd, kw["env"])))
+    walls = bench._command_walls("scenarios/benign.yaml", 3)
+    assert len(walls) == 3 and len(calls) == 4
+    prefixes = {env["PYTHONPYCACHEPREFIX"] for _, env in calls}
+    assert len(prefixes) == 1 and not os.path.exists(prefixes.pop())  # gone with the bench
+    assert all("PYTHONDONTWRITEBYTECODE" not in env for _, env in calls)
+    assert [cmd[3:5] for cmd, _ in calls] == [["run", "scenarios/benign.yaml"]] * 4
