@@ -26,13 +26,19 @@ def rotation_rows(q_WB) -> tuple[tuple[float, float, float], ...]:
     """The rows of R_WB as floats (the control law runs on 3-vectors, where Python
     floats are several times quicker than numpy)."""
     w, x, y, z = (float(v) for v in q_WB)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
+    n = _nonzero(math.sqrt(w * w + x * x + y * y + z * z))
     w, x, y, z = w / n, x / n, y / n, z / n
     return (
         (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
         (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
         (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
     )
+
+
+def _nonzero(norm: float) -> float:
+    """A norm to divide by: NaN for 0, so that a zero vector gives NaN as numpy's
+    arithmetic does, where a float division would raise (the controller never raises)."""
+    return norm if norm != 0.0 else math.nan
 
 
 def thrust_axis_W(q_WB) -> np.ndarray:
@@ -52,14 +58,14 @@ def _tilt_error_B(rows, dir_W) -> tuple[float, float, float]:
     u, v, w = (float(x) for x in dir_W)
     # d_B = R_WB^T dir_W, normalised
     x, y, z = a * u + d * v + g * w, b * u + e * v + h * w, c * u + f * v + i * w
-    n = math.sqrt(x * x + y * y + z * z)
+    n = _nonzero(math.sqrt(x * x + y * y + z * z))
     x, y, z = x / n, y / n, z / n
     s = math.sqrt(y * y + x * x)  # |z_B x d_B|; the axis is (-y, x, 0)
     if s < 1e-12:
         # Aligned, or exactly opposite (then any horizontal axis will do).
         return (0.0, 0.0, 0.0) if z > 0 else (math.pi, 0.0, 0.0)
     angle = math.atan2(s, z)
-    return (-y / s * angle, x / s * angle, 0.0)
+    return (-y / s * angle, x / s * angle, 0.0 / s * angle)  # as numpy: NaN in, NaN out
 
 
 class AttitudeController:

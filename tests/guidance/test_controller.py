@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from guidance_sim import RigidBodyLander
 
-from guidance.attitude import AttitudeController, thrust_axis_W
+from guidance.attitude import AttitudeController, quat_to_matrix, thrust_axis_W, tilt_error_B
 from guidance.controller import Controller
 from guidance.types import NavState
 from guidance.vehicle import VehicleParams
@@ -161,3 +161,19 @@ def test_step_never_raises(planner, vehicle):
     cmd = controller.step(bad)  # wrong shape: handled, not raised
     assert cmd.fallback is not None
     _assert_within_limits(cmd, vehicle)
+
+
+def test_the_float_control_law_gives_nan_not_an_error_on_zero_vectors():
+    """The attitude loop on floats keeps numpy's answer to a zero quaternion or a zero
+    direction (NaN), and a controller fed one still commands without raising (NaN
+    thrust, as with numpy: the engine model takes it for off)."""
+    att = AttitudeController(VehicleParams())
+    q0, up = np.zeros(4), np.array([0.0, 0.0, 1.0])
+    assert np.isnan(quat_to_matrix(q0)).all()
+    assert np.isnan(tilt_error_B([1.0, 0.0, 0.0, 0.0], np.zeros(3))).all()
+    assert np.isnan(att.torque_B(q0, np.zeros(3), up)[:2]).all()  # yaw: rate damping only
+    ctl = Controller(VehicleParams())
+    ctl.set_target(ILS_COM_W)
+    nav = make_state()
+    cmd = ctl.step(NavState(nav.t_s, nav.r_W, nav.v_W, q0, nav.omega_B, nav.mass_kg))
+    assert math.isnan(cmd.thrust_N) and np.isfinite(cmd.thrust_dir_W).all()
