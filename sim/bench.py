@@ -233,7 +233,11 @@ def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     sim_s = summary["sim_time_s"]
     print(f"loop bench: {spec.name}, {sim_s:.1f} s of simulated flight, {n} run(s) each")
     print(f"  {'phase':<20} {'recorded':>9} {'unrecorded':>11}")
-    for k in summary["wall_timings_s"]:
+    keys = list(summary["wall_timings_s"])
+    at = [k for k in keys if k.endswith("_at_s")]  # milestones: the critical path
+    for k in [k for k in keys if k not in at] + at:
+        if at and k == at[0]:
+            print("  milestones (time since the run started):")
         row = [median[name][1]["wall_timings_s"].get(k, 0.0) for name in runs]
         print(f"  {k:<20} {row[0]:7.2f} s {row[1]:9.2f} s")
     walls = [median[name][0] for name in runs]

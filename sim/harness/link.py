@@ -50,6 +50,7 @@ class HdaLink:
         self.site_W: np.ndarray | None = None  # the site handed to guidance (None: the ILS)
         self._due_s: float | None = None
         self.wall_s = {"selection_s": 0.0}
+        self.selection_done_wall: float | None = None  # perf_counter when it was made
 
     def update(self, t: float, nav: NavState, frames: Callable[[], list[Frame]], pilot) -> None:
         """Select when the window has closed; apply the selection when its latency is over.
@@ -61,7 +62,8 @@ class HdaLink:
             frames_now = frames()
             t0 = time.perf_counter()
             self.selection = self._selector.select(frames_now, pilot.reachability(nav))
-            self.wall_s["selection_s"] += time.perf_counter() - t0
+            self.selection_done_wall = time.perf_counter()
+            self.wall_s["selection_s"] += self.selection_done_wall - t0
             self.latency_s, self.latency_source = selection_latency_s(self._spec, self.selection)
             self._due_s = t + self.latency_s
             self._recorder.log_selection(t, self.selection)

@@ -49,6 +49,7 @@ class FlightResult:
     events: list[dict] = field(default_factory=list)
     timed_out: bool = False
     timings_s: dict = field(default_factory=dict)
+    milestones_wall: dict = field(default_factory=dict)  # name -> time.perf_counter()
 
 
 def fly(
@@ -87,6 +88,11 @@ def fly(
         events=task.events,
         timed_out=task.timed_out,
         timings_s={**camera.wall_s, **link.wall_s, **pilot.wall_s, **clock.totals},
+        milestones_wall={
+            "frames": camera.frames_ready_wall,
+            "selection": link.selection_done_wall,
+            "flight": time.perf_counter(),
+        },
     )
 
 

@@ -94,6 +94,7 @@ def run_one(
     # while the rest of the run is set up.
     needs_frames = SELECTORS.lookup(spec.hda.selector).needs_frames
     built = build(spec, run_index, terrain_seed, camera=needs_frames or recording)
+    built_wall = time.perf_counter()
     camera = built.camera
     try:
         physics = Physics(
@@ -125,9 +126,25 @@ def run_one(
         "renderer_upload_s": camera.busy_s["upload_s"] if camera is not None else 0.0,
         **result.timings_s,
         "recording_close_s": recording_s,
+        **_milestones_s(
+            wall0,
+            {
+                "world": built_wall,
+                "heightfields": camera.uploaded_wall if camera is not None else None,
+                **result.milestones_wall,
+            },
+        ),
     }
     summary.wall_s = time.perf_counter() - wall0
     return summary.to_dict()
+
+
+def _milestones_s(wall0: float, stamps: dict[str, float | None]) -> dict[str, float]:
+    """The run's critical path as times since it started (``<name>_at_s``): the world
+    built, the heightfields uploaded (on the render thread), the frames in the HDA's
+    hands, the selection made, the flight over. Stages overlap, so these say what waited
+    for what, where the ``_s`` durations cannot."""
+    return {f"{k}_at_s": v - wall0 for k, v in stamps.items() if v is not None}
 
 
 def make_controller(spec: ScenarioSpec) -> Controller:

@@ -94,6 +94,7 @@ class CameraSensor:
         self._logged = 0  # how many delivered frames have gone to the recorder
         self.taken = 0
         self._wall_s = {"labels_s": 0.0, "camera_wait_s": 0.0}
+        self.frames_ready_wall: float | None = None  # perf_counter when the HDA had them
 
     @property
     def wall_s(self) -> dict[str, float]:
@@ -137,6 +138,7 @@ class CameraSensor:
             for k in self._taken
         ]
         self._wall_s["camera_wait_s"] += time.perf_counter() - t0
+        self.frames_ready_wall = time.perf_counter()  # a milestone of `lander bench loop`
         self._hda_served = True  # the held truth renders from the next step, after the HDA
         return frames
 

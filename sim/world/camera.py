@@ -151,6 +151,7 @@ class Camera:
         self._gl_context = self._mjr_context = None
         self._closed = False
         self.busy_s = {"upload_s": 0.0, "render_s": 0.0}  # the render thread's wall time
+        self.uploaded_wall: float | None = None  # perf_counter when the heightfields were up
         self._thread = _RenderThread()
         try:
             self._thread.submit(_FIRST, self._make_context).result()
@@ -258,7 +259,8 @@ class Camera:
         t0 = time.perf_counter()
         for hid in range(self.world.model.nhfield):
             mujoco.mjr_uploadHField(self.world.model, self._mjr_context, hid)
-        self.busy_s["upload_s"] += time.perf_counter() - t0
+        self.uploaded_wall = time.perf_counter()  # a milestone of `lander bench loop`
+        self.busy_s["upload_s"] += self.uploaded_wall - t0
 
     def _upload_textures(self) -> None:
         for tid in range(self.world.model.ntex):

@@ -21,6 +21,16 @@ def test_benign_blind_landing_succeeds(benign_recorded):
     assert td["pads_touching"] and not td["other_parts_touched"]
 
 
+def test_the_run_times_its_critical_path_in_order(benign_recorded):
+    """`lander bench loop`'s milestones: the world built, then the heightfields uploaded,
+    the frames in the selector's hands, the selection made, the flight over."""
+    s, _ = benign_recorded
+    w = s["wall_timings_s"]
+    names = ["world", "heightfields", "frames", "selection", "flight"]
+    at = [w[f"{n}_at_s"] for n in names]
+    assert at == sorted(at) and 0 < at[0] and at[-1] <= s["wall_s"]
+
+
 def test_recording_holds_the_contracted_entities(benign_recorded):
     s, out = benign_recorded
     rrd = out / "run.rrd"
