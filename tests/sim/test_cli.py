@@ -133,25 +133,39 @@ def test_an_interrupted_training_exits_128_plus_the_signal_and_says_resume(
 
 
 def test_the_console_script_ends_a_run_at_once_with_its_output_and_files_complete(tmp_path):
-    """`lander run` skips the interpreter's teardown (`console_main`): its outcome line
-    still reaches a pipe and its summary and recording are whole; bad input exits 2."""
+    """`lander run` skips the interpreter's teardown (`console_main`; an atexit hook shows
+    whether it ran): its outcome line still reaches a pipe and its summary and recording
+    are whole. Bad input ends the usual way, exit 2, nothing written."""
     import json
 
     from sim.harness.replay import check_recording
 
-    cmd = [sys.executable, "-m", "sim.cli", "run", "scenarios/benign.yaml",
-           "--set", "camera.width_px=320", "--set", "camera.height_px=240",
-           "--out", str(tmp_path / "r")]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    def console(marker, *argv):
+        script = (
+            "import atexit, pathlib, sys\n"
+            f"atexit.register(lambda: pathlib.Path({str(marker)!r}).touch())\n"
+            f"sys.argv = ['lander', *{list(argv)!r}]\n"
+            "from sim.cli.app import console_main\n"
+            "console_main()\n"
+        )
+        return subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+        )
+
+    small = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
+    p = console(
+        tmp_path / "a", "run", "scenarios/benign.yaml", *small, "--out", str(tmp_path / "r")
+    )
     assert p.returncode == 0, p.stderr[-2000:]
+    assert not (tmp_path / "a").exists()  # the teardown (atexit included) was skipped
     assert p.stdout.startswith("LANDED") and p.stdout.endswith("\n")
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["success"] and summary["touchdown"]["time_s"] > 0
     assert check_recording(tmp_path / "r" / "run.rrd") == []
-    bad = subprocess.run([*cmd[:5], "--set", "camera.width_px=-1", "--out", str(tmp_path / "b")],
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    bad = console(tmp_path / "b", "run", "scenarios/benign.yaml", "--set", "camera.width_px=-1",
+                  "--out", str(tmp_path / "bad"))  # fmt: skip
     assert bad.returncode == 2 and "camera.width_px" in bad.stderr
-    assert not (tmp_path / "b").exists()
+    assert (tmp_path / "b").exists() and not (tmp_path / "bad").exists()
 
 
 def test_the_loop_bench_times_the_command_after_a_warm_up_with_a_byte_code_cache(monkeypatch):
