@@ -57,11 +57,13 @@ def console_main() -> NoReturn:
     A command that has closed everything it wrote (``quick_exit`` in its defaults:
     `lander run`) and left no thread running ends the process without the
     interpreter's teardown, which only frees memory: the world, the network, the GL
-    and solver libraries, about 0.1 s of the main job's wall time."""
+    and solver libraries, about 0.1 s of the main job's wall time. Not under a tracer or
+    a profiler (coverage, cProfile), which write their data at exit."""
     global _quick_exit
     _quick_exit = False
     code = main()
-    if _quick_exit and threading.active_count() == 1:
+    watched = sys.gettrace() is not None or sys.getprofile() is not None
+    if _quick_exit and not watched and threading.active_count() == 1:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -166,6 +166,12 @@ def test_the_console_script_ends_a_run_at_once_with_its_output_and_files_complet
                   "--out", str(tmp_path / "bad"))  # fmt: skip
     assert bad.returncode == 2 and "camera.width_px" in bad.stderr
     assert (tmp_path / "b").exists() and not (tmp_path / "bad").exists()
+    # Under a profiler (or coverage's tracer) the teardown runs: it writes their data.
+    prof = tmp_path / "run.prof"
+    cmd = [sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "sim.cli", "run",
+           "scenarios/benign.yaml", *small, "--out", str(tmp_path / "p")]  # fmt: skip
+    assert subprocess.run(cmd, capture_output=True, timeout=300).returncode == 0
+    assert prof.stat().st_size > 0
 
 
 def test_the_loop_bench_times_the_command_after_a_warm_up_with_a_byte_code_cache(monkeypatch):
