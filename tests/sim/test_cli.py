@@ -183,10 +183,15 @@ def test_the_loop_bench_times_the_command_after_a_warm_up_with_a_byte_code_cache
 
     calls = []
     monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
-    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: calls.append((cmd, kw["env"])))
+
+    def run(cmd, **kw):  # as a child Python would: the cache written under the prefix
+        os.makedirs(kw["env"]["PYTHONPYCACHEPREFIX"], exist_ok=True)
+        calls.append((cmd, kw["env"]))
+
+    monkeypatch.setattr(subprocess, "run", run)
     walls = bench._command_walls("scenarios/benign.yaml", 3)
     assert len(walls) == 3 and len(calls) == 4
     prefixes = {env["PYTHONPYCACHEPREFIX"] for _, env in calls}
-    assert len(prefixes) == 1 and not os.path.exists(prefixes.pop())  # gone with the bench
+    assert len(prefixes) == 1 and not os.path.exists(prefixes.pop())  # removed after
     assert all("PYTHONDONTWRITEBYTECODE" not in env for _, env in calls)
     assert [cmd[3:5] for cmd, _ in calls] == [["run", "scenarios/benign.yaml"]] * 4
