@@ -17,6 +17,7 @@ on a 45 deg line of sight, a small yaw with the track turned to match). Per imag
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import json
 import math
@@ -60,7 +61,12 @@ def _variation(seed: int) -> dict:
 
 
 def check_arguments(
-    n: int, scenario=None, views_per_world: int = 4, base_seed: int = 1000, size=(IMAGE_W, IMAGE_H)
+    n: int,
+    scenario=None,
+    views_per_world: int = 4,
+    base_seed: int = 1000,
+    size=(IMAGE_W, IMAGE_H),
+    workers: int = 1,
 ) -> None:
     """Refuse bad `generate` arguments before anything is written.
 
@@ -78,6 +84,7 @@ def check_arguments(
         ("-n", n, 1),
         ("--views-per-world", views_per_world, 1),
         ("--base-seed", base_seed, 0),
+        ("--workers", workers, 1),
     )
     for option, value, low in counts:
         if value < low:
@@ -223,11 +230,14 @@ def generate(
     base_seed: int = 1000,
     log=print,
     size=(IMAGE_W, IMAGE_H),
+    workers: int = 1,
 ) -> dict:
     """Render n images (ceil(n / views_per_world) terrains) into out_dir.
 
     size: (width, height) of the images; the intrinsics scale with it (the paper's
     camera is 2592 x 1944; the default 1024 x 768 is the paper's network input).
+    workers: processes rendering terrains side by side (`sim.campaign.executors`'
+    local workers); every terrain's files are the same whatever the count.
 
     Terrain seeds are base_seed, base_seed + 1, ...; each seed's split is
     `split_of_seed(seed)`. Resumable: images whose files all exist are not re-rendered.
@@ -239,27 +249,54 @@ def generate(
     """
     from sim.scenario import load_scenario
 
-    check_arguments(n, scenario, views_per_world, base_seed, size)
+    check_arguments(n, scenario, views_per_world, base_seed, size, workers)
     base = load_scenario(scenario, ())
     out = Path(out_dir)
     for sub in ("images", "labels", "meta"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_worlds = math.ceil(n / views_per_world)
-    done = 0
-    t0 = time.perf_counter()
+    pending = []  # (seed, ids) of the terrains still to render
     for wi in range(n_worlds):
-        seed = base_seed + wi
-        nv = min(views_per_world, n - done)
-        ids = [f"s{seed:06d}_v{k}" for k in range(nv)]
-        done += nv
-        if all((out / "meta" / f"{i}.json").is_file() for i in ids):
-            continue
-        _render_world(out, base, seed, ids, scenario, size)
+        nv = min(views_per_world, n - wi * views_per_world)
+        ids = [f"s{base_seed + wi:06d}_v{k}" for k in range(nv)]
+        if not all((out / "meta" / f"{i}.json").is_file() for i in ids):
+            pending.append((base_seed + wi, ids))
+    t0 = time.perf_counter()
+    done = n_worlds - len(pending)
+
+    def progress(seeds, images):
         log(
-            f"world {wi + 1}/{n_worlds} seed {seed} ({split_of_seed(seed)}): {nv} images, "
+            f"worlds {done}/{n_worlds} (seed {', '.join(map(str, seeds))}: "
+            f"{', '.join(split_of_seed(s) for s in seeds)}): {images} images, "
             f"{time.perf_counter() - t0:.0f} s"
         )
+
+    if workers <= 1:
+        for seed, ids in pending:
+            _render_world(out, base, seed, ids, scenario, size)
+            done += 1
+            progress([seed], len(ids))
+        return write_index(out)
+    from sim.campaign.executors import LocalProcesses
+
+    # A few terrains a task: a worker's start (spawn, imports, the GL context) costs
+    # about a second, a terrain some six.
+    chunk = max(1, min(4, math.ceil(len(pending) / (4 * workers))))
+    tasks = [pending[i : i + chunk] for i in range(0, len(pending), chunk)]
+    with LocalProcesses(workers=workers).open() as pool:
+        futures = [pool.submit(_render_worlds, out, base, t, scenario, size) for t in tasks]
+        for future in cf.as_completed(futures):
+            task = tasks[futures.index(future)]
+            future.result()
+            done += len(task)
+            progress([seed for seed, _ in task], sum(len(ids) for _, ids in task))
     return write_index(out)
+
+
+def _render_worlds(out: Path, base, worlds, scenario, size) -> None:
+    """`_render_world` for each (seed, ids) of ``worlds`` (one worker's task)."""
+    for seed, ids in worlds:
+        _render_world(out, base, seed, ids, scenario, size)
 
 
 def _render_world(out: Path, base, seed: int, ids: list[str], scenario, size) -> None:

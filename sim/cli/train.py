@@ -22,7 +22,7 @@ def cmd_dataset(args) -> int:
     from sim.dataset import check_arguments, generate
 
     size = tuple(args.size)
-    check_arguments(args.n, args.scenario, args.views_per_world, args.base_seed, size)
+    check_arguments(args.n, args.scenario, args.views_per_world, args.base_seed, size, args.workers)
     check_out_dir(args.out)
     splits = generate(
         Path(args.out),
@@ -31,6 +31,7 @@ def cmd_dataset(args) -> int:
         args.views_per_world,
         args.base_seed,
         size=size,
+        workers=args.workers,
     )
     counts = ", ".join(f"{k} {len(v['images'])}" for k, v in splits.items())
     print(f"wrote {args.out}: {counts} images")
@@ -51,6 +52,12 @@ def _add_dataset_parser(sub) -> None:
         default=(1024, 768),
         metavar=("W", "H"),
         help="image size (intrinsics scale with it)",
+    )
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes rendering terrains side by side (the files are the same)",
     )
     s.set_defaults(func=cmd_dataset)
 

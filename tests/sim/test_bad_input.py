@@ -264,8 +264,9 @@ def test_out_at_a_file_or_an_unwritable_folder_is_bad_input(tmp_path):
         (["-n", "1", "--size", "9000", "100"], ["--size", "camera.width_px"]),
         (["-n", "-5"], ["-n", "-5"]),
         (["-n", "4", "--views-per-world", "0"], ["--views-per-world"]),
+        (["-n", "4", "--workers", "0"], ["--workers", "0"]),
     ],
-    ids=["size_0_0", "size_9000", "n_negative", "views_0"],
+    ids=["size_0_0", "size_9000", "n_negative", "views_0", "workers_0"],
 )
 def test_dataset_arguments_are_checked_before_anything_is_written(tmp_path, args, words):
     out = tmp_path / "dataset"

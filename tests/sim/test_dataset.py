@@ -13,9 +13,10 @@ from sim.dataset import split_of_seed
 def test_dataset_two_images(tmp_path):
     out = tmp_path / "ds"
     # Seeds 1008 (val) and 1009 (test): one image each, so two splits are populated.
-    rc = main(
-        ["dataset", "--out", str(out), "-n", "2", "--views-per-world", "1", "--base-seed", "1008"]
-    )
+    # Two worker processes, one terrain each (the files are checked against a render in
+    # this process at the end).
+    args = ["dataset", "--out", str(out), "-n", "2", "--views-per-world", "1"]
+    rc = main([*args, "--base-seed", "1008", "--workers", "2"])
     assert rc == 0
     splits = json.loads((out / "splits.json").read_text())
     assert set(splits) == {"train", "val", "test"}
@@ -52,3 +53,37 @@ def test_dataset_two_images(tmp_path):
             assert w > 0 and h > 0 and x >= 0 and y >= 0 and x + w <= 1024 and y + h <= 768
     test_coco = json.loads((out / "annotations_test.json").read_text())
     assert any(a["category_id"] == L.ROCK for a in test_coco["annotations"])
+
+    # The same terrain rendered in this process: the same image and labels, the same meta
+    # (the projected truth to 1e-9 px: the workers' one-thread BLAS sums differently).
+    one = tmp_path / "one"
+    assert (
+        main(
+            [
+                "dataset",
+                "--out",
+                str(one),
+                "-n",
+                "1",
+                "--views-per-world",
+                "1",
+                "--base-seed",
+                "1009",
+            ]
+        )
+        == 0
+    )
+    for sub in ("images", "labels"):
+        assert (one / sub / "s001009_v0.png").read_bytes() == (
+            out / sub / "s001009_v0.png"
+        ).read_bytes()
+    a, b = (json.loads((d / "meta" / "s001009_v0.json").read_text()) for d in (out, one))
+    assert a.keys() == b.keys()
+    for key in a:
+        if key in ("rocks", "craters"):
+            assert len(a[key]) == len(b[key]) > 0
+            for x, y in zip(a[key], b[key], strict=True):
+                assert x.keys() == y.keys()
+                assert all(np.isclose(x[k], y[k], rtol=0, atol=1e-9) for k in x), (x, y)
+        else:
+            assert a[key] == b[key], key
