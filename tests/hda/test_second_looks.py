@@ -67,3 +67,57 @@ def test_second_looks_are_checked():
         HdaConfig(second_looks=("second_opinion",))
     with pytest.raises(ValueError, match="least_bad_diameter_m"):
         HdaConfig(least_bad_diameter_m=12.0)
+
+
+def _ground_area_m2(frame, u0, v0, u1, v1):
+    """Area on z = 0 of the pixel rectangle [u0, u1] x [v0, v1] (its corners' rays cut
+    with the ground, shoelace formula): independent of the pipeline's footprint model."""
+    corners = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]], float)
+    rays_W = (frame.R_WC @ np.linalg.solve(frame.K, np.c_[corners, np.ones(4)].T)).T
+    g = frame.r_W[None, :2] - frame.r_W[2] / rays_W[:, 2:3] * rays_W[:, :2]
+    x, y = g[:, 0], g[:, 1]
+    return 0.5 * abs(float(x @ np.roll(y, -1) - y @ np.roll(x, -1)))
+
+
+def test_small_shadow_regions_are_found_by_their_area_on_the_ground(approach):
+    ref = approach[-1]
+    h, w = ref.labels.shape
+    uc, vc = w // 2, h // 2
+    region = np.zeros((h, w), bool)
+    region[vc : vc + 5, uc : uc + 5] = True  # 25 px
+    region[vc + 5, uc + 5] = True  # touches it at a corner: the same region (8-connected)
+    region[vc - 60 : vc - 20, uc - 60 : uc - 20] = True  # 1600 px
+    small_m2 = _ground_area_m2(ref, uc - 0.5, vc - 0.5, uc + 5.5, vc + 5.5)
+    large_m2 = _ground_area_m2(ref, uc - 60.5, vc - 60.5, uc - 19.5, vc - 19.5)
+    assert 0.5 < small_m2 < 3.0 and large_m2 > 40 * small_m2
+    pipe = HdaPipeline(HdaConfig())
+    small = pipe.small_regions(region, ref, np.sqrt(small_m2 * large_m2))
+    assert small.sum() == 26 and small[vc : vc + 6, uc : uc + 6].sum() == 26
+    assert not pipe.small_regions(region, ref, 0.5 * small_m2).any()
+    assert pipe.small_regions(region, ref, 2 * large_m2).sum() == region.sum()
+
+
+def test_a_small_shadow_stays_a_hazard_in_the_second_looks(approach):
+    """A rock too small for the detector casts a shadow of a few square metres: with
+    shadow_blob_max_m2 the second looks keep it out of the sites, without it the site
+    sits on it."""
+    frames = _relabelled(approach, _shadow_stripes)
+    before = HdaPipeline(HdaConfig()).run(frames)
+    assert before.second_look == "shadow_verified" and before.sites
+    top = before.sites[0]
+    u, v = (int(round(c)) for c in top.centre_px)
+
+    def blob(lab):  # a 6 x 6 px shadow (about 2 m^2) at the top site's centre, apart
+        ring = lab[v - 7 : v + 7, u - 7 : u + 7]  # from the stripes
+        ring[ring == L.SHADOW] = L.SAFE
+        lab[v - 3 : v + 3, u - 3 : u + 3] = L.SHADOW
+
+    frames = [*frames[:-1], _relabelled(frames[-1:], blob)[0]]  # the reference frame
+    ignored = HdaPipeline(HdaConfig()).run(frames)
+    assert np.allclose(ignored.sites[0].centre_W, top.centre_W, atol=0.5)
+    kept = HdaPipeline(HdaConfig(shadow_blob_max_m2=5.0)).run(frames)
+    assert kept.second_look == "shadow_verified" and kept.sites
+    for s in kept.sites:  # no disc of a site holds the shadow
+        assert np.hypot(*(s.centre_W[:2] - top.centre_W[:2])) > 5.0
+    with pytest.raises(ValueError, match="shadow_blob_max_m2"):
+        HdaConfig(shadow_blob_max_m2=-1.0)
