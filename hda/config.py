@@ -78,10 +78,6 @@ class HdaConfig:
         shadow_min_points: 'shadow_verified': fewest SfM points on a candidate's shadowed
             pixels when shadow covers more than shadow_max_unverified of it.
         shadow_max_unverified: share of a candidate that may be shadow without points on it.
-        shadow_blob_max_m2: second looks: a shadow region smaller than this on the ground
-            stays a hazard [m^2] (0: none does). Under a low sun a rock too small for the
-            detector still casts a shadow of several metres; unknown ground is what the
-            large shadows of the relief hide, not that.
         shading_weight: weight of the shading term in J, the site's brightness spread
             (low-passed by shading_blur_m) over `hda.shading.SHADING_REF`
             (`hda.shading.site_shading`: relief the structure from motion cannot resolve
@@ -144,7 +140,6 @@ class HdaConfig:
     second_looks: tuple[str, ...] = ("shadow_verified", "least_bad")
     shadow_min_points: int = 4
     shadow_max_unverified: float = 0.05
-    shadow_blob_max_m2: float = 0.0
     least_bad_diameter_m: float = 6.0
     max_divert_m: float | None = None
     shading_weight: float = 0.0
@@ -169,8 +164,6 @@ class HdaConfig:
             raise ValueError(
                 f"second_looks: unknown {sorted(unknown)} (one of {', '.join(SECOND_LOOKS)})"
             )
-        if not self.shadow_blob_max_m2 >= 0:
-            raise ValueError("shadow_blob_max_m2 must be >= 0")
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
         if not (self.shading_weight >= 0 and self.dark_weight >= 0):

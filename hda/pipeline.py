@@ -143,20 +143,6 @@ class HdaPipeline:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kx + 1, 2 * ky + 1))
         return cv2.dilate(hazard.astype(np.uint8), k).astype(bool)
 
-    def small_regions(self, region, frame: Frame, max_area_m2: float) -> np.ndarray:
-        """The 8-connected parts of a boolean image smaller than ``max_area_m2`` on the
-        ground (pixel area at the image centre with the footprint model on z = 0)."""
-        h, w = region.shape
-        ra, rl = fp.ground_resolution_m_per_px(
-            (w - 1) / 2, (h - 1) / 2, frame.K, frame.R_WC, frame.r_W
-        )
-        if not (np.isfinite(ra) and np.isfinite(rl)) or ra * rl <= 0:
-            return np.zeros_like(region, bool)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), 8)
-        small = stats[:, cv2.CC_STAT_AREA] * (ra * rl) < max_area_m2
-        small[0] = False  # the background
-        return small[labels]
-
     def min_size_px(self, frame: Frame, shape) -> float:
         """Smallest VFDE extent over the image (z = 0): a prefilter for the finders."""
         h, w = shape
@@ -227,10 +213,6 @@ class HdaPipeline:
         shadow = class_map == SHADOW if look is not None else None
         classes = NOT_SAFE if shadow is None else tuple(k for k in NOT_SAFE if k != SHADOW)
         mask = hazard_mask(class_map, classes)
-        if shadow is not None and c.shadow_blob_max_m2 > 0:
-            small = self.small_regions(shadow, ref, c.shadow_blob_max_m2)
-            mask |= small
-            shadow &= ~small
         if not least_bad:
             mask = self.dilate(mask, ref)
         timings["mask"] += time.perf_counter() - t

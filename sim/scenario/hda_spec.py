@@ -218,13 +218,6 @@ class HdaSpec(StrictSpec):
         description="Second look 'shadow_verified': share of a candidate that may be shadow "
         "without 3D points on it (0 to 1).",
     )
-    shadow_blob_max_m2: Annotated[float, Field(ge=0)] = Field(
-        HdaConfig.shadow_blob_max_m2,
-        title="Small shadows stay hazards",
-        description="Second looks: a shadow region smaller than this on the ground, m^2, "
-        "stays a hazard (the shadow of a rock too small for the detector); larger ones are "
-        "unknown ground to verify. 0: every shadow is unknown ground.",
-    )
     least_bad_diameter_m: PosFloat = Field(
         HdaConfig.least_bad_diameter_m,
         title="Least-bad region diameter",
