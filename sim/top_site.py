@@ -17,6 +17,8 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
 
+import numpy as np
+
 from hda.pipeline import HdaPipeline
 from sim.harness.window import render_imaging_window
 from sim.scenario import ScenarioSpec, load_scenario
@@ -187,9 +189,11 @@ def _verdict(row: dict) -> str:
 
 def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
     """Per variant: runs whose top site is truly safe (95 % Wilson interval), runs with no
-    site, runs whose site a second look found, and, against the first variant, the runs
-    where only this one is safe (``better``), only the first (``worse``) and the sign
-    test's p-value of that split (`paired_p_value`)."""
+    site, runs whose site a second look found, the median and 90th percentile of the
+    truth's hazard height at the top sites (how near the tolerance they lie; NaN with no
+    site), and, against the first variant, the runs where only this one is safe
+    (``better``), only the first (``worse``) and the sign test's p-value of that split
+    (`paired_p_value`)."""
     from sim.campaign.stats import wilson_interval
 
     n = len(rows)
@@ -199,6 +203,8 @@ def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
         first = [r[names[0]]["truly_safe"] for r in rows]
         k = sum(safe)
         low, high = wilson_interval(k, n)
+        heights = [r[name]["truth"]["hazard_height_m"] for r in rows if r[name].get("truth")]
+        h50, h90 = np.percentile(heights, (50, 90)) if heights else (math.nan, math.nan)
         better = sum(s and not f for s, f in zip(safe, first, strict=True))
         worse = sum(f and not s for s, f in zip(safe, first, strict=True))
         out.append(
@@ -210,6 +216,8 @@ def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
                 "high": high,
                 "no_site": sum(r[name]["site_m"] is None for r in rows),
                 "second_look": sum(r[name]["second_look"] is not None for r in rows),
+                "hazard_height_p50_m": float(h50),
+                "hazard_height_p90_m": float(h90),
                 "better": better,
                 "worse": worse,
                 "p_value": paired_p_value(better, worse),
@@ -222,7 +230,7 @@ def totals_table(totals: list[dict]) -> str:
     """The totals as a plain-text table (what `lander sites` prints)."""
     lines = [
         f"{'variant':<22} {'truly safe':>10} {'95 % Wilson':>16} {'no site':>8} "
-        f"{'2nd look':>8}  against {totals[0]['variant']}"
+        f"{'2nd look':>8} {'height p50/p90 m':>16}  against {totals[0]['variant']}"
     ]
     for i, t in enumerate(totals):
         paired = (
@@ -233,6 +241,7 @@ def totals_table(totals: list[dict]) -> str:
         lines.append(
             f"{t['variant']:<22} {t['truly_safe']:>4} of {t['n']:<3} "
             f"[{100 * t['low']:5.1f}, {100 * t['high']:5.1f} %] {t['no_site']:>8} "
-            f"{t['second_look']:>8}  {paired}"
+            f"{t['second_look']:>8} {t['hazard_height_p50_m']:>8.2f} /{t['hazard_height_p90_m']:>5.2f}"
+            f"  {paired}"
         )
     return "\n".join(lines)

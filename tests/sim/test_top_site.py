@@ -3,6 +3,7 @@ the campaign's own runs, the paired counts and the sign test."""
 
 import contextlib
 import json
+import math
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from scipy.stats import binomtest
 from sim.campaign.dispersions import dispersion_values
 from sim.cli import main
 from sim.scenario import load_scenario
-from sim.top_site import campaign_runs, paired_p_value, study_totals
+from sim.top_site import campaign_runs, paired_p_value, study_totals, totals_table
 from sim.world.build import build
 
 SMALL = ["--set", "camera.width_px=320", "--set", "camera.height_px=240"]
@@ -127,15 +128,31 @@ def test_the_sign_test_matches_scipys_binomial_test():
 
 
 def test_totals_count_the_runs_where_only_one_variant_is_right():
+    heights = iter([0.1, 0.2, 0.5, 0.3, 0.4, 0.25, 0.35, 0.15, 0.2, 0.3])
+
     def row(a, b):
         site = [0.0, 0.0]
+        ta, tb = ({"hazard_height_m": next(heights)} for _ in "ab")
         return {
-            "a": {"truly_safe": a, "site_m": site, "second_look": None},
-            "b": {"truly_safe": b, "site_m": None if not b else site, "second_look": "least_bad"},
+            "a": {"truly_safe": a, "site_m": site, "second_look": None, "truth": ta},
+            "b": {
+                "truly_safe": b,
+                "site_m": None if not b else site,
+                "second_look": "least_bad",
+                "truth": tb if b else None,
+            },
         }
 
     rows = [row(True, True), row(True, False), row(False, True), row(False, True), row(1, 1)]
     a, b = study_totals(rows, ["a", "b"])
+    # a's heights 0.1, 0.5, 0.4, 0.35, 0.2; b's where it has a site: 0.2, 0.25, 0.15, 0.3
+    assert a["hazard_height_p50_m"] == pytest.approx(0.35)
+    assert a["hazard_height_p90_m"] == pytest.approx(0.46)  # 0.4 + 0.6 * (0.5 - 0.4)
+    assert b["hazard_height_p50_m"] == pytest.approx(0.225)
+    none = study_totals(
+        [{"c": {"truly_safe": False, "site_m": None, "second_look": None, "truth": None}}], ["c"]
+    )[0]
+    assert math.isnan(none["hazard_height_p50_m"]) and "nan" in totals_table([none])
     assert (a["truly_safe"], b["truly_safe"]) == (3, 4)
     assert (b["better"], b["worse"]) == (2, 1) and (a["better"], a["worse"]) == (0, 0)
     assert b["no_site"] == 1 and b["second_look"] == 5 and a["second_look"] == 0
