@@ -237,7 +237,8 @@ def generate(
     size: (width, height) of the images; the intrinsics scale with it (the paper's
     camera is 2592 x 1944; the default 1024 x 768 is the paper's network input).
     workers: processes rendering terrains side by side (`sim.campaign.executors`'
-    local workers); every terrain's files are the same whatever the count.
+    local workers); the same images and labels whatever the count (the metadata's
+    projected truth agrees to 1e-9 px: the workers' one-thread BLAS sums differently).
 
     Terrain seeds are base_seed, base_seed + 1, ...; each seed's split is
     `split_of_seed(seed)`. Resumable: images whose files all exist are not re-rendered.

@@ -57,7 +57,7 @@ def _add_dataset_parser(sub) -> None:
         "--workers",
         type=int,
         default=1,
-        help="processes rendering terrains side by side (the files are the same)",
+        help="processes rendering terrains side by side (the same images and labels)",
     )
     s.set_defaults(func=cmd_dataset)
 
