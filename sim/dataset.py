@@ -285,9 +285,9 @@ def generate(
     chunk = max(1, min(4, math.ceil(len(pending) / (4 * workers))))
     tasks = [pending[i : i + chunk] for i in range(0, len(pending), chunk)]
     with LocalProcesses(workers=workers).open() as pool:
-        futures = [pool.submit(_render_worlds, out, base, t, scenario, size) for t in tasks]
+        futures = {pool.submit(_render_worlds, out, base, t, scenario, size): t for t in tasks}
         for future in cf.as_completed(futures):
-            task = tasks[futures.index(future)]
+            task = futures[future]
             future.result()
             done += len(task)
             progress([seed for seed, _ in task], sum(len(ids) for _, ids in task))

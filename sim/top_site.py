@@ -241,7 +241,7 @@ def totals_table(totals: list[dict]) -> str:
         lines.append(
             f"{t['variant']:<22} {t['truly_safe']:>4} of {t['n']:<3} "
             f"[{100 * t['low']:5.1f}, {100 * t['high']:5.1f} %] {t['no_site']:>8} "
-            f"{t['second_look']:>8} {t['hazard_height_p50_m']:>8.2f} /{t['hazard_height_p90_m']:>5.2f}"
+            f"{t['second_look']:>8} {t['hazard_height_p50_m']:>9.2f} /{t['hazard_height_p90_m']:>5.2f}"
             f"  {paired}"
         )
     return "\n".join(lines)
