@@ -165,3 +165,51 @@ def test_paper_table1_stands_beside_ours_with_the_ratio():
     assert "3223.0" in lines[1] and "80.0" in lines[1] and "40.3x" in lines[1]  # 3223 / 80
     assert "2867.0" in lines[2] and "35.8x" in lines[2]
     assert "100.0" in lines[3] and "4.0" in lines[3] and "25.0x" in lines[3]
+
+
+class _MarkerDetector:
+    """Scores from the image alone: a pure red pixel is a rock, any other safe."""
+
+    safe_logit_bias = 0.0
+    hazard_dilate_px = 0
+    classify = NetworkDetector.classify
+
+    def scores(self, image):
+        rock = (image[..., 0] == 255) & (image[..., 1] == 0) & (image[..., 2] == 0)
+        s = np.full(image.shape[:2] + (len(L.NAMES),), np.log(1e-3), np.float32)
+        s[..., L.SAFE] = np.where(rock, np.log(1e-3), 0.0)
+        s[..., L.ROCK] = np.where(rock, 0.0, np.log(1e-3))
+        return s
+
+
+def test_fused_frames_vote_on_the_ground_point_each_frame_sees(approach):
+    from hda.footprint import project
+
+    # Points on z = 0: X1 marked in both earlier frames, X2 in one, X3 in the reference
+    # only; each frame votes where it sees the point (projected here, independently).
+    pts = {"X1": (5.0, -8.0, 0.0), "X2": (-12.0, 6.0, 0.0), "X3": (20.0, 15.0, 0.0)}
+    marked = {"X1": (0, 1), "X2": (0,), "X3": (2,)}
+    frames = []
+    for i, f in enumerate(approach):
+        img = f.image.copy()
+        img[..., 0] = np.minimum(img[..., 0], 254)  # no stray markers
+        for name, idx in marked.items():
+            if i in idx:
+                u, v = np.rint(project(np.array([pts[name]]), f.K, f.R_WC, f.r_W)[0][0]).astype(int)
+                img[v - 3 : v + 4, u - 3 : u + 4] = (255, 0, 0)
+        frames.append(replace(f, image=img))
+    pipe = HdaPipeline(HdaConfig(fuse_frames=True))
+    pipe.detector = _MarkerDetector()
+    fused = pipe.fuse(frames, 2)
+    ref = frames[2]
+    at = {
+        k: np.rint(project(np.array([p]), ref.K, ref.R_WC, ref.r_W)[0][0]).astype(int)
+        for k, p in pts.items()
+    }
+    u, v = at["X1"]
+    assert (fused[v - 2 : v + 3, u - 2 : u + 3] == L.ROCK).all()  # two votes of three
+    for k in ("X2", "X3"):  # one vote of three
+        u, v = at[k]
+        assert (fused[v - 5 : v + 6, u - 5 : u + 6] == L.SAFE).all()
+    ys, xs = np.nonzero(fused == L.ROCK)
+    assert np.hypot(xs - at["X1"][0], ys - at["X1"][1]).max() < 7
