@@ -93,10 +93,6 @@ class HdaConfig:
             `sim.scenario.ScenarioSpec.divert_range_m`).
         least_bad_diameter_m: 'least_bad': the smallest region diameter accepted [m] (the
             lander's footpads span about 4.6 m).
-        fuse_frames: run the detector on every frame of the window, not only the
-            reference, and add to the reference's map the hazards the others see, carried
-            over by the known poses through the z = 0 plane (a pixel the reference calls
-            safe takes another frame's hazard class there).
         network_full_resolution: run the network on the frame at its own size instead of
             resizing it to the 1024 px long side it was trained at (finds more small rocks
             on a 2592 x 1944 camera, about 9x slower; see hda/models/MODEL_CARD.md).
@@ -145,7 +141,6 @@ class HdaConfig:
     shadow_min_points: int = 4
     shadow_max_unverified: float = 0.05
     least_bad_diameter_m: float = 6.0
-    fuse_frames: bool = False
     max_divert_m: float | None = None
     shading_weight: float = 0.0
     shading_blur_m: float = 2.0

@@ -294,12 +294,8 @@ class NetworkDetector:
 
         in_size: (w, h) of the resized image; padded_size: (w, h) of the padded input.
         """
-        return self.classify(self.upsample(logits, in_size, padded_size), out_size)
-
-    def classify(self, up: np.ndarray, out_size) -> np.ndarray:
-        """Class map at out_size (w, h) of (h, w, C) scores at the network input size: the
-        safe bias, the argmax, the hazard dilation, then nearest-neighbour resizing."""
-        ih, iw = up.shape[:2]
+        iw, ih = in_size
+        up = self.upsample(logits, in_size, padded_size)
         if self.safe_logit_bias:
             up[..., L.SAFE] -= self.safe_logit_bias
         cls = np.argmax(up, axis=2).astype(np.uint8)
@@ -314,15 +310,6 @@ class NetworkDetector:
         if (w, h) != (iw, ih):
             cls = cv2.resize(cls, (w, h), interpolation=cv2.INTER_NEAREST)
         return cls
-
-    def scores(self, image: np.ndarray) -> np.ndarray:
-        """(h, w, C) float32 log-probabilities of an RGB image at the unpadded network
-        input size (no safe bias)."""
-        x, in_size = self.preprocess(image)
-        out = self.session.run([self.output_name], {self.input_name: x})[0][0]
-        up = self.upsample(out, in_size, (x.shape[3], x.shape[2]))
-        peak = up.max(axis=2, keepdims=True)
-        return up - (peak + np.log(np.exp(up - peak).sum(axis=2, keepdims=True)))
 
     def logits(self, image: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
         """Raw (C, h', w') logits of an RGB image and the unpadded network input size."""

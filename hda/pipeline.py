@@ -12,7 +12,7 @@ from hda.detectors import make_detector
 from hda.labels import NOT_SAFE, SHADOW, hazard_mask
 from hda.planes import fit_plane
 from hda.ranking import Reachable, cost_terms, rank_sites
-from hda.sfm import Sfm, plane_homography
+from hda.sfm import Sfm
 from hda.shading import DARK_REF, SHADING_REF, site_shading, to_gray
 from hda.sites import make_finder
 from hda.types import Diagnostics, Frame, HdaResult, Site
@@ -57,11 +57,6 @@ def _usable_frames(frames) -> tuple[list, str | None]:
     if len(frames) < 2:
         return frames, "need at least two frames for structure from motion"
     return frames, None
-
-
-def _pixel_scale(sx: float, sy: float) -> np.ndarray:
-    """Homography of a resize by (sx, sy) in pixel-centre coordinates (as cv2.resize)."""
-    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1]])
 
 
 def _feature_mask(cands, shape) -> np.ndarray:
@@ -119,10 +114,6 @@ class HdaPipeline:
         c = self.config
         self.detector = make_detector(c)
         self.finder = make_finder(c)
-        if c.fuse_frames and not hasattr(self.detector, "scores"):
-            raise ValueError(
-                f"fuse_frames needs a detector with scores (network), not {c.detector}"
-            )
         self.sfm = Sfm(
             c.n_orb_features,
             c.orb_grid,
@@ -151,38 +142,6 @@ class HdaPipeline:
         kx, ky = max(1, round(m / ra)), max(1, round(m / rl))
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kx + 1, 2 * ky + 1))
         return cv2.dilate(hazard.astype(np.uint8), k).astype(bool)
-
-    def fuse(self, frames: Sequence[Frame], ref_index: int) -> np.ndarray:
-        """The reference frame's class map from the scores of every frame of the window:
-        each frame's log-probabilities are carried into the reference view through the
-        z = 0 plane of the known poses and averaged with the reference's where the frame
-        sees the pixel, then classified as one frame's are (`NetworkDetector.classify`)."""
-        det = self.detector
-        ref = frames[ref_index]
-        h, w = ref.image.shape[:2]
-        acc = det.scores(np.ascontiguousarray(ref.image))
-        ih, iw = acc.shape[:2]
-        n_seen = np.ones((ih, iw, 1), np.float32)
-        ref_px = _pixel_scale(iw / w, ih / h)
-        for i, f in enumerate(frames):
-            if i == ref_index:
-                continue
-            s = det.scores(np.ascontiguousarray(f.image))
-            fh, fw = f.image.shape[:2]
-            # Reference network pixels -> reference pixels -> frame pixels -> its network
-            # pixels; the warp samples the frame's scores at H x for each reference x.
-            H = (
-                _pixel_scale(s.shape[1] / fw, s.shape[0] / fh)
-                @ plane_homography(ref.K, ref.R_WC, ref.r_W, f.K, f.R_WC, f.r_W)
-                @ np.linalg.inv(ref_px)
-            )
-            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-            inside = np.ones(s.shape[:2], np.float32)
-            seen = cv2.warpPerspective(inside, H, (iw, ih), flags=flags) > 0.999
-            warped = cv2.warpPerspective(s, H, (iw, ih), flags=flags)
-            acc += warped * seen[..., None]
-            n_seen += seen[..., None]
-        return det.classify(acc / n_seen, (w, h))
 
     def min_size_px(self, frame: Frame, shape) -> float:
         """Smallest VFDE extent over the image (z = 0): a prefilter for the finders."""
@@ -229,10 +188,7 @@ class HdaPipeline:
         ref = frames[ref_index]
         t = time.perf_counter()
         try:
-            if self.config.fuse_frames:
-                class_map = self.fuse(frames, ref_index)
-            else:
-                class_map = self.detector.detect(ref)
+            class_map = self.detector.detect(ref)
         except (ValueError, FileNotFoundError) as e:
             return done(f"detection failed: {e}")
         timings["detection"] = time.perf_counter() - t

@@ -187,13 +187,6 @@ class HdaSpec(StrictSpec):
         description="Run the network on the full frame instead of resized to the long side "
         "it was trained at (1024 px for the shipped model); slower.",
     )
-    fuse_frames: bool = Field(
-        HdaConfig.fuse_frames,
-        title="Fuse the frames' hazards",
-        description="Run the detector on every frame of the window and add to the reference "
-        "frame's map the hazards the other frames see there (carried over by the known poses "
-        "through the ground plane); costs a detection per frame.",
-    )
     network_precision: Literal["float", "int8"] = Field(
         HdaConfig.network_precision,
         title="Network precision",
