@@ -72,7 +72,10 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None,
         "second_look": the look that found it (None: the strict pass), "reason": why no
         site, "truth": the site's disc in the truth (slope, hazard height: the larger of
-        the relief off its plane and the tallest rock in it) or None}.
+        the relief off its plane and the tallest rock in it) or None, "ranked_m": every
+        ranked site's [x, y] in rank order, "first_safe_rank": the rank of the best-ranked
+        truly safe site (None: none is), which tells a loss of finding (no safe site
+        ranked) from a loss of ranking (one ranked below an unsafe one)}.
     """
     frames, built = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
     out = {}
@@ -82,6 +85,9 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
         truth = None if c is None else built.terrain.footprint(c[0], c[1], config.vfde_m / 2)
+        radius_m = config.vfde_m / 2
+        safe = (built.terrain.footprint(*s.centre_W[:2], radius_m).is_safe() for s in res.sites)
+        first_safe = next((rank for rank, ok in enumerate(safe, 1) if ok), None)
         out[name] = {
             "truly_safe": truth is not None and bool(truth.is_safe()),
             "site_m": None if c is None else [round(float(c[0]), 2), round(float(c[1]), 2)],
@@ -95,6 +101,8 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
                 "relief_m": round(float(truth.relief_m), 3),
                 "rock_height_m": round(float(truth.rock_max_height_m), 3),
             },
+            "ranked_m": [[round(float(v), 2) for v in s.centre_W[:2]] for s in res.sites],
+            "first_safe_rank": first_safe,
         }
     return out
 
@@ -179,17 +187,23 @@ def study(runs, *variants, log=None, save=None) -> dict:
 
 
 def _verdict(row: dict) -> str:
-    """'safe', 'NOT safe' or 'no site', with the truth's hazard height and slope."""
+    """'safe', 'NOT safe' or 'no site', with the truth's hazard height and slope (and,
+    when not safe, the best-ranked truly safe site's rank, if any)."""
     t = row["truth"]
     if t is None:
         return "no site"
     word = "safe" if row["truly_safe"] else "NOT safe"
-    return f"{word} ({t['hazard_height_m']:.2f} m, {t['slope_deg']:.1f} deg)"
+    seen = f"{t['hazard_height_m']:.2f} m, {t['slope_deg']:.1f} deg"
+    if not row["truly_safe"]:
+        k, n = row["first_safe_rank"], len(row["ranked_m"])
+        seen += f"; none of {n} ranked safe" if k is None else f"; rank {k} of {n} safe"
+    return f"{word} ({seen})"
 
 
 def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
     """Per variant: runs whose top site is truly safe (95 % Wilson interval), runs with no
-    site, runs whose site a second look found, the median and 90th percentile of the
+    site, runs with a truly safe site anywhere in the ranking (what a perfect ranking of
+    the same sites would score), runs whose site a second look found, the median and 90th percentile of the
     truth's hazard height at the top sites (how near the tolerance they lie; NaN with no
     site), and, against the first variant, the runs where only this one is safe
     (``better``), only the first (``worse``) and the sign test's p-value of that split
@@ -215,6 +229,7 @@ def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
                 "low": low,
                 "high": high,
                 "no_site": sum(r[name]["site_m"] is None for r in rows),
+                "safe_ranked": sum(r[name]["first_safe_rank"] is not None for r in rows),
                 "second_look": sum(r[name]["second_look"] is not None for r in rows),
                 "hazard_height_p50_m": float(h50),
                 "hazard_height_p90_m": float(h90),
@@ -230,7 +245,8 @@ def totals_table(totals: list[dict]) -> str:
     """The totals as a plain-text table (what `lander sites` prints)."""
     lines = [
         f"{'variant':<22} {'truly safe':>10} {'95 % Wilson':>16} {'no site':>8} "
-        f"{'2nd look':>8} {'height p50/p90 m':>16}  against {totals[0]['variant']}"
+        f"{'any safe':>8} {'2nd look':>8} {'height p50/p90 m':>16}  against "
+        f"{totals[0]['variant']}"
     ]
     for i, t in enumerate(totals):
         paired = (
@@ -241,7 +257,7 @@ def totals_table(totals: list[dict]) -> str:
         lines.append(
             f"{t['variant']:<22} {t['truly_safe']:>4} of {t['n']:<3} "
             f"[{100 * t['low']:5.1f}, {100 * t['high']:5.1f} %] {t['no_site']:>8} "
-            f"{t['second_look']:>8} {t['hazard_height_p50_m']:>9.2f} /{t['hazard_height_p90_m']:>5.2f}"
-            f"  {paired}"
+            f"{t['safe_ranked']:>8} {t['second_look']:>8} "
+            f"{t['hazard_height_p50_m']:>9.2f} /{t['hazard_height_p90_m']:>5.2f}  {paired}"
         )
     return "\n".join(lines)

@@ -36,6 +36,13 @@ def _disc_truth(terrain, x, y, radius_m=5.0):
     return slope, max(dz.max(), -dz.min(), rock_h)
 
 
+def _verdict(slope_deg, height_m, tol=5e-3):
+    """True (safe), False (not safe) or None (within tol of a tolerance)."""
+    if abs(height_m - 0.3) < tol or abs(slope_deg - 10.0) < tol:
+        return None
+    return bool(slope_deg <= 10.0 and height_m <= 0.3)
+
+
 def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, capsys):
     out = tmp_path / "study"
     argv = ["sites", "scenarios/hazardous.yaml", "-n", "2", "--seed", "3", *SMALL]
@@ -47,7 +54,7 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
     assert "hda" in printed and "perfect_perception" in printed and "wide" in printed
 
     spec = load_scenario("scenarios/hazardous.yaml", SMALL[1::2])
-    sited = 0
+    sited = ranked_safe = 0
     for i, row in enumerate(result["runs"]):
         # The run is the campaign's: its terrain seed is the one `lander mc --seed 3` draws.
         assert row["terrain_seed"] == dispersion_values(spec, 3, i)[1]
@@ -63,8 +70,18 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
             assert v["truth"]["slope_deg"] == pytest.approx(slope_deg, abs=0.01)
             assert v["truth"]["hazard_height_m"] == pytest.approx(height_m, abs=2e-3)
             assert v["truly_safe"] == (slope_deg <= 10.0 and height_m <= 0.3), (i, name, v)
+            # The best-ranked truly safe site, each ranked site judged here independently
+            # (the positions are rounded to 1 cm: a verdict within 5 mm of a tolerance may
+            # go either way).
+            assert v["ranked_m"][0] == v["site_m"]
+            verdicts = [_verdict(*_disc_truth(terrain, *xy)) for xy in v["ranked_m"]]
+            k = v["first_safe_rank"]
+            before = verdicts if k is None else verdicts[: k - 1]
+            assert True not in before and (k is None or verdicts[k - 1] is not False), (i, v)
+            ranked_safe += v["first_safe_rank"] is not None
     assert sited >= 3
     totals = {t["variant"]: t for t in result["totals"]}
+    assert sum(t["safe_ranked"] for t in totals.values()) == ranked_safe
     for name, t in totals.items():
         assert t["truly_safe"] == sum(r[name]["truly_safe"] for r in result["runs"])
         assert f"{name:<22} {t['truly_safe']:>4} of 2" in printed
@@ -130,32 +147,52 @@ def test_the_sign_test_matches_scipys_binomial_test():
 def test_totals_count_the_runs_where_only_one_variant_is_right():
     heights = iter([0.1, 0.2, 0.5, 0.3, 0.4, 0.25, 0.35, 0.15, 0.2, 0.3])
 
-    def row(a, b):
+    def row(a, b, a_safe_rank=None):
         site = [0.0, 0.0]
         ta, tb = ({"hazard_height_m": next(heights)} for _ in "ab")
         return {
-            "a": {"truly_safe": a, "site_m": site, "second_look": None, "truth": ta},
+            "a": {
+                "truly_safe": a,
+                "site_m": site,
+                "second_look": None,
+                "truth": ta,
+                "first_safe_rank": 1 if a else a_safe_rank,
+            },
             "b": {
                 "truly_safe": b,
                 "site_m": None if not b else site,
                 "second_look": "least_bad",
                 "truth": tb if b else None,
+                "first_safe_rank": 1 if b else None,
             },
         }
 
-    rows = [row(True, True), row(True, False), row(False, True), row(False, True), row(1, 1)]
+    rows = [row(True, True), row(True, False), row(0, 1, 3), row(False, True), row(1, 1)]
     a, b = study_totals(rows, ["a", "b"])
     # a's heights 0.1, 0.5, 0.4, 0.35, 0.2; b's where it has a site: 0.2, 0.25, 0.15, 0.3
     assert a["hazard_height_p50_m"] == pytest.approx(0.35)
     assert a["hazard_height_p90_m"] == pytest.approx(0.46)  # 0.4 + 0.6 * (0.5 - 0.4)
     assert b["hazard_height_p50_m"] == pytest.approx(0.225)
     none = study_totals(
-        [{"c": {"truly_safe": False, "site_m": None, "second_look": None, "truth": None}}], ["c"]
+        [
+            {
+                "c": {
+                    "truly_safe": False,
+                    "site_m": None,
+                    "second_look": None,
+                    "truth": None,
+                    "first_safe_rank": None,
+                }
+            }
+        ],
+        ["c"],
     )[0]
     assert math.isnan(none["hazard_height_p50_m"]) and "nan" in totals_table([none])
     assert (a["truly_safe"], b["truly_safe"]) == (3, 4)
     assert (b["better"], b["worse"]) == (2, 1) and (a["better"], a["worse"]) == (0, 0)
     assert b["no_site"] == 1 and b["second_look"] == 5 and a["second_look"] == 0
+    # A safe site ranked below an unsafe one counts as ranked, not as the top site.
+    assert (a["safe_ranked"], b["safe_ranked"]) == (4, 4)
     assert b["p_value"] == pytest.approx(binomtest(2, 3, 0.5).pvalue)
     assert a["low"] < 3 / 5 < a["high"]
 
