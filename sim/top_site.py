@@ -84,10 +84,9 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         config = replace(HdaSelector.pipeline_config(run.spec), **changes)
         res = HdaPipeline(config).run(frames)
         c = res.sites[0].centre_W if res.sites else None
-        truth = None if c is None else built.terrain.footprint(c[0], c[1], config.vfde_m / 2)
-        radius_m = config.vfde_m / 2
-        safe = (built.terrain.footprint(*s.centre_W[:2], radius_m).is_safe() for s in res.sites)
-        first_safe = next((rank for rank, ok in enumerate(safe, 1) if ok), None)
+        truths = [built.terrain.footprint(*s.centre_W[:2], config.vfde_m / 2) for s in res.sites]
+        truth = truths[0] if truths else None
+        first_safe = next((rank for rank, t in enumerate(truths, 1) if t.is_safe()), None)
         out[name] = {
             "truly_safe": truth is not None and bool(truth.is_safe()),
             "site_m": None if c is None else [round(float(c[0]), 2), round(float(c[1]), 2)],
@@ -203,9 +202,9 @@ def _verdict(row: dict) -> str:
 def study_totals(rows: list[dict], names: list[str]) -> list[dict]:
     """Per variant: runs whose top site is truly safe (95 % Wilson interval), runs with no
     site, runs with a truly safe site anywhere in the ranking (what a perfect ranking of
-    the same sites would score), runs whose site a second look found, the median and 90th percentile of the
-    truth's hazard height at the top sites (how near the tolerance they lie; NaN with no
-    site), and, against the first variant, the runs where only this one is safe
+    the same sites would score), runs whose site a second look found, the median and 90th
+    percentile of the truth's hazard height at the top sites (how near the tolerance they
+    lie; NaN with no site), and, against the first variant, the runs where only this one is safe
     (``better``), only the first (``worse``) and the sign test's p-value of that split
     (`paired_p_value`)."""
     from sim.campaign.stats import wilson_interval
