@@ -53,7 +53,9 @@ def add_parser(sub) -> None:
         "`lander run --seed` flies them. Nothing is flown after the imaging window, so a "
         "run takes seconds, and every variant sees the same frames: the table gives, "
         "against the first variant, the runs only one of the two gets right and a sign "
-        "test of that split.",
+        "test of that split, and per variant the runs with a truly safe site anywhere in "
+        "its ranking ('any safe': a lost run there was lost by the ranking, not the "
+        "finding).",
     )
     add_scenario_args(s)
     s.add_argument("-n", "--runs", type=int_at_least(1, _MAX_RUNS), default=20, help="runs")
