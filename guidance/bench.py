@@ -2,7 +2,7 @@
 
 For the default lander on the 400 m / 400 m approach, to the ILS and a few diverts:
 cold solves (no warm start), warm re-plans from perturbed states along the plan (as
-the 2 Hz re-planning loop sees them), and the propellant against the cvxpy/Clarabel
+the loop's 1 Hz re-planning sees them, `REPLAN_PERIOD_S`), and the propellant against the cvxpy/Clarabel
 LCvx reference on the same grid at the planner's final time. The reference is timed on
 the same re-plan states (every REFERENCE_EVERY-th), so the two solve times stand side
 by side.
@@ -37,6 +37,10 @@ BENCH_TARGETS_W = (
     (0.0, 150.0, 1.3),
 )
 
+
+# The loop's re-plan period (the scenarios' default `guidance.replan_hz`, 1 Hz): the warm
+# re-plans are this far apart, so each starts from the plan of a period before.
+REPLAN_PERIOD_S = 1.0
 
 # Every how many warm re-plans the convex reference solves the same state (it is slower).
 REFERENCE_EVERY = 4
@@ -146,7 +150,8 @@ REACH_TIMES_S = (5.0, 15.0)
 
 def _reach_states(planner: DivertPlanner, vehicle: VehicleParams) -> list:
     """(state, planner memory) 0.2 s after the re-plans at REACH_TIMES_S, re-planning to
-    the ILS every 0.5 s from perturbed states (the HDA checks between two re-plans)."""
+    the ILS every REPLAN_PERIOD_S from perturbed states (the HDA checks between two
+    re-plans)."""
     rng = np.random.default_rng(0)
     ils_W = np.array(BENCH_TARGETS_W[0])
     start = _start_state(vehicle)
@@ -156,7 +161,7 @@ def _reach_states(planner: DivertPlanner, vehicle: VehicleParams) -> list:
         ils_W,
     )
     out = []
-    for t_s in np.arange(0.5, max(REACH_TIMES_S) + 0.01, 0.5):
+    for t_s in np.arange(REPLAN_PERIOD_S, max(REACH_TIMES_S) + 0.01, REPLAN_PERIOD_S):
         plan = planner.solve(_perturbed(plan, t_s, start, rng), ils_W)
         if any(abs(t_s - c) < 1e-9 for c in REACH_TIMES_S):
             r, v, m = plan_state_at(plan, t_s + 0.2)
@@ -240,12 +245,12 @@ def _start_state(vehicle: VehicleParams) -> NavState:
 
 
 def _warm_replans(planner, reference, nominal, target_W, start, rng, acc) -> int:
-    """Re-plans every 0.5 s along the nominal plan, from perturbed states, warm-started,
+    """Re-plans every REPLAN_PERIOD_S along the nominal plan, from perturbed states, warm-started,
     the convex reference on every REFERENCE_EVERY-th; appends to acc = (warm_ms,
     warm_iters, ref_ms, clarabel_ms, warm_ref_diff) and returns the failures."""
     warm_ms, warm_iters, ref_ms, clarabel_ms, warm_ref_diff = acc
     failures = 0
-    for i, t_s in enumerate(np.arange(0.5, 0.6 * nominal.tf_s, 0.5)):
+    for i, t_s in enumerate(np.arange(REPLAN_PERIOD_S, 0.6 * nominal.tf_s, REPLAN_PERIOD_S)):
         state = _perturbed(nominal, t_s, start, rng)
         p = planner.solve(state, target_W)
         warm_ms.append(p.solve_s * 1e3)

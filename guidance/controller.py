@@ -24,7 +24,8 @@ solver wall time, no more re-plans are made and the controller flies the last pl
 while it is valid, then the vertical descent (each solve is itself capped by
 ``PlannerConfig.max_solve_s``). A vehicle that cannot follow any plan (a thrust fault)
 so ends in a named outcome within seconds, not hundreds of re-plans of up to seconds
-each. Normal runs never reach either bound (nominal.yaml: 64 re-plans, 1 s in all).
+each. Normal runs never reach either bound (nominal.yaml: about 30 re-plans, 0.4 s in
+all).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ class Controller:
         self,
         vehicle: VehicleParams | None = None,
         planner_config: PlannerConfig | None = None,
-        replan_hz: float = 2.0,
+        replan_hz: float = 1.0,
         planner: DivertPlanner | None = None,
         kp_pos_per_s2: float = 0.12,
         kd_vel_per_s: float = 0.7,

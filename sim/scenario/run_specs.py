@@ -57,7 +57,10 @@ class GuidanceSpec(StrictSpec):
         description="Intervals of the divert plan, each a constant thrust (5 to 200).",
     )
     replan_hz: PosFloat = Field(
-        2.0, title="Re-plan rate", description="Re-planning rate in the powered descent, Hz."
+        1.0,
+        title="Re-plan rate",
+        description="Re-planning rate in the powered descent, Hz (1 Hz lands as 2 Hz did, "
+        "with half the solver time: README, Benchmarks).",
     )
     control_hz: PosFloat = Field(
         50.0,

@@ -45,10 +45,13 @@ def _fly(controller, sim, target_W, rng, dt_s=0.02, t_max_s=120.0, sigma_r_m=0.1
 
 # The acceptance asks for under 1 m/s vertical at touchdown: the default terminal
 # descent speed is 0.9 m/s, which the loop holds to about +-0.01 m/s.
-@pytest.mark.parametrize("thrust_scale,seed", [(1.05, 1), (0.95, 2)])
-def test_closed_loop_lands_on_target_with_thrust_error_and_nav_noise(thrust_scale, seed):
+# At the default 1 Hz re-planning and at 2 Hz (the default before 2026-12-24).
+@pytest.mark.parametrize(
+    "thrust_scale,seed,replan_hz", [(1.05, 1, 1.0), (0.95, 2, 1.0), (0.95, 2, 2.0)]
+)
+def test_closed_loop_lands_on_target_with_thrust_error_and_nav_noise(thrust_scale, seed, replan_hz):
     vehicle = VehicleParams()
-    controller = Controller(vehicle, replan_hz=2.0)
+    controller = Controller(vehicle, replan_hz=replan_hz)
     rng = np.random.default_rng(seed)
     target_W = ILS_COM_W + np.array([60.0, -40.0, 0.0])
     sim = RigidBodyLander(vehicle, (-400, 0, 400), (7, 0, -7), 1000.0, thrust_scale=thrust_scale)
@@ -56,7 +59,7 @@ def test_closed_loop_lands_on_target_with_thrust_error_and_nav_noise(thrust_scal
     assert np.linalg.norm(sim.r_W[0:2] - target_W[0:2]) < 1.0
     assert abs(sim.v_W[2]) < 1.0
     assert np.linalg.norm(sim.v_W[0:2]) < 0.2
-    assert controller.replans >= 40
+    assert controller.replans >= 20 * replan_hz
     assert controller.fallbacks == []
 
 

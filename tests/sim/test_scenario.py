@@ -309,3 +309,16 @@ def test_the_hda_diverts_only_as_far_as_the_terrain_has_truth():
     assert SELECTORS.lookup("hda").pipeline_config(own).max_divert_m == 60.0
     with pytest.raises(InputError, match="hda.max_divert_m: 116 m plus"):
         load_scenario(None, ["hda.max_divert_m=116"])
+
+
+def test_guidance_defaults_agree_with_the_controller_and_its_bench():
+    # One re-plan rate for the scenarios, the controller's default and the guidance
+    # bench's re-plan spacing (its warm re-plans are timed as the loop makes them).
+    import inspect
+
+    from guidance.bench import REPLAN_PERIOD_S
+    from guidance.controller import Controller
+
+    spec_hz = ScenarioSpec().guidance.replan_hz
+    controller_hz = inspect.signature(Controller).parameters["replan_hz"].default
+    assert spec_hz == controller_hz == 1.0 / REPLAN_PERIOD_S
