@@ -107,7 +107,7 @@ def bench_hda(scenario: str | None = None, repeats: int | None = None) -> int:
 
     n_runs = repeats or 100
     spec = _spec(scenario)
-    frames, built = render_imaging_window(spec)
+    frames, built, _ = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
     _bench_hda_as_flown(spec, frames, built.terrain, n_runs)
     mask_quadtree_ms = None

@@ -3,8 +3,9 @@
 The site-level figure of the paper-default targets: for each run the imaging window is
 rendered once, the pipeline runs on it with the scenario's HDA settings (second looks
 included) under each variant (a detector, or a set of `HdaConfig` changes), and the
-centre of its top site is judged by `Terrain.footprint` (a VFDE disc within the slope and
-hazard tolerances). The runs are a scenario's seeds as `lander run --seed` flies them, or
+centre of its top site, where it lies in the truth (less the window's navigation error,
+`sim.harness.judge.true_site_W`, as a flown run's judge takes it), is judged by
+`Terrain.footprint` (a VFDE disc within the slope and hazard tolerances). The runs are a scenario's seeds as `lander run --seed` flies them, or
 the first runs of a campaign with their dispersions as `lander mc` draws them; every
 variant sees the same frames, so two variants compare run by run (`lander sites`). Used
 by the slow tests of tests/loop/test_hda_loop.py and by `lander ship-model --loop-seeds
@@ -20,6 +21,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from hda.pipeline import HdaPipeline
+from sim.harness.judge import true_site_W
 from sim.harness.window import render_imaging_window
 from sim.scenario import ScenarioSpec, load_scenario
 from sim.selectors import HdaSelector
@@ -69,27 +71,32 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         variants: a detector name, or (name, dict of `HdaConfig` changes).
 
     Returns:
-        name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None,
-        "second_look": the look that found it (None: the strict pass), "reason": why no
-        site, "truth": the site's disc in the truth (slope, hazard height: the larger of
+        name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None (in
+        the frames' navigation world, as guidance gets it), "true_m": where that lies in
+        the truth (the truth judges every site there), "second_look": the look that
+        found it (None: the strict pass), "reason": why no site, "truth": the site's disc in the truth (slope, hazard height: the larger of
         the relief off its plane and the tallest rock in it) or None, "ranked_m": every
         ranked site's [x, y] in rank order, "first_safe_rank": the rank of the best-ranked
         truly safe site (None: none is), which tells a loss of finding (no safe site
         ranked) from a loss of ranking (one ranked below an unsafe one)}.
     """
-    frames, built = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
+    frames, built, nav_offset_W = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
     out = {}
     for variant in variants:
         name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant
         config = replace(HdaSelector.pipeline_config(run.spec), **changes)
         res = HdaPipeline(config).run(frames)
-        c = res.sites[0].centre_W if res.sites else None
-        truths = [built.terrain.footprint(*s.centre_W[:2], config.vfde_m / 2) for s in res.sites]
+        # Each site is judged where it lies in the truth: less the window's navigation
+        # error, as the flown run's judge does (`sim.harness.judge.true_site_W`).
+        true_xy = [true_site_W(s.centre_W, nav_offset_W, True)[:2] for s in res.sites]
+        truths = [built.terrain.footprint(*xy, config.vfde_m / 2) for xy in true_xy]
         truth = truths[0] if truths else None
         first_safe = next((rank for rank, t in enumerate(truths, 1) if t.is_safe()), None)
+        c = res.sites[0].centre_W if res.sites else None
         out[name] = {
             "truly_safe": truth is not None and bool(truth.is_safe()),
             "site_m": None if c is None else [round(float(c[0]), 2), round(float(c[1]), 2)],
+            "true_m": None if c is None else [round(float(v), 2) for v in true_xy[0]],
             "second_look": res.second_look if c is not None else None,
             "reason": None if c is not None else (res.reason or "no site"),
             "truth": None

@@ -63,6 +63,28 @@ class Verdict:
     site_truly_safe: bool | None
 
 
+def true_site_W(site_W, nav_offset_W, from_frames: bool) -> np.ndarray | None:
+    """Where a selected site lies in the truth.
+
+    A selector that reads the frames (the HDA) places its site among SfM points
+    triangulated from the frames' navigation poses, so the site is the ground it saw
+    shifted by the navigation error of the window (`CameraSensor.nav_offset_W`): its
+    true location is ``site_W - nav_offset_W``, and guidance, flying on the same
+    navigation, takes the lander there (relative navigation). A selector that reads the
+    truth (the oracle) places its site in the truth already (and lands off it by the
+    navigation error).
+
+    Args:
+        site_W: the site handed to guidance (None: none).
+        nav_offset_W: (3,) navigation minus true camera position over the window [m].
+        from_frames: whether the selector placed the site from the frames.
+    """
+    if site_W is None:
+        return None
+    site_W = np.asarray(site_W, float)
+    return site_W - np.asarray(nav_offset_W, float) if from_frames else site_W
+
+
 def footprint_radius_m(spec: ScenarioSpec) -> float:
     """Radius of the ground the lander stands on: pads plus a pad's width of margin."""
     return spec.lander.leg_radius_m + 2.0 * spec.lander.footpad_radius_m
@@ -102,8 +124,8 @@ def judge(
         spec: the scenario (success criteria).
         terrain: the truth.
         touchdown: what happened at touchdown, or None if the lander never touched.
-        site_W: the site the selector chose (None when it found none; the lander then
-            flew to the ILS).
+        site_W: where the site the selector chose lies in the truth (`true_site_W`;
+            None when it found none: the lander then flew to the ILS).
         fuel_exhausted, guidance_failed, no_safe_site, timed_out: flags from the loop.
     """
     s = spec.success

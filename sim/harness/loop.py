@@ -41,6 +41,8 @@ class FlightResult:
     touchdown: Touchdown | None = None
     selection: Selection | None = None
     site_W: np.ndarray | None = None  # the site flown to (None: kept the ILS)
+    # The frames' navigation error: what a selector reading them places is off by it.
+    nav_offset_W: np.ndarray = field(default_factory=lambda: np.zeros(3))
     selection_applied_s: float | None = None
     latency_s: float | None = None
     latency_source: str = ""
@@ -80,6 +82,7 @@ def fly(
         touchdown=task.result(physics),
         selection=link.selection,
         site_W=link.site_W,
+        nav_offset_W=camera.nav_offset_W,
         selection_applied_s=link.applied_s,
         latency_s=link.latency_s,
         latency_source=link.latency_source,

@@ -48,10 +48,12 @@ def camera_mount(physics: Physics, camera: Camera) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class _Taken:
-    """A delivered shot: the render in progress and the pose navigation gave it."""
+    """A delivered shot: the render in progress, the pose navigation gave it and the
+    camera's true position then."""
 
     shot: Shot
     nav_pose: CameraPose
+    true_r_W: np.ndarray
 
 
 class CameraSensor:
@@ -108,6 +110,17 @@ class CameraSensor:
         """How many frames reached the HDA (taken and not dropped)."""
         return len(self._taken)
 
+    @property
+    def nav_offset_W(self) -> np.ndarray:
+        """Where the delivered frames' world lies against the truth [m]: the mean, over
+        them, of the camera's navigation position minus its true one (the navigation
+        error during the window; zero without frames). Whatever the HDA places from the
+        frames (its SfM points, its site) is offset by this much (`sim.harness.judge.
+        true_site_W`)."""
+        if not self._taken:
+            return np.zeros(3)
+        return np.mean([k.nav_pose.r_W - k.true_r_W for k in self._taken], axis=0)
+
     def sense(self, nav: NavState) -> None:
         """Take every shot that is due at the physics' time."""
         t = self._physics.time_s
@@ -159,7 +172,8 @@ class CameraSensor:
         shot = self._camera.shoot(
             self._physics.data, t, truth=labelled, then=self._label if labelled else None
         )
-        self._taken.append(_Taken(shot, nav_camera_pose(nav, *self._mount)))
+        true_r_W = camera_pose(self._camera.world, self._physics.data).r_W
+        self._taken.append(_Taken(shot, nav_camera_pose(nav, *self._mount), true_r_W))
 
     def _label(self, rendered) -> np.ndarray:
         """Truth labels of a finished frame (runs on the camera's thread)."""

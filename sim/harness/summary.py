@@ -13,9 +13,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from sim.harness.judge import FailureMode, judge
+from sim.harness.judge import FailureMode, judge, true_site_W
 from sim.harness.loop import FlightResult
 from sim.scenario import ScenarioSpec
+from sim.selectors import SELECTORS
 
 SCHEMA_VERSION = 1
 # Keys whose values come from the wall clock (excluded from determinism comparisons);
@@ -59,6 +60,9 @@ class SiteSummary:
     miss_distance_m: float | None
     distance_from_ils_m: float | None
     truly_safe: bool | None
+    # Where the selected site lies in the truth (`sim.harness.judge.true_site_W`): the
+    # HDA's site less the window's navigation error; the truth judges it there.
+    true_m: list[float] | None = None
 
 
 @dataclass
@@ -178,11 +182,13 @@ def summarise(
     """Judge a flown run and summarise it."""
     g = controller.summary()
     sel = result.selection
+    from_frames = SELECTORS.lookup(spec.hda.selector).needs_frames
+    site_true = true_site_W(result.site_W, result.nav_offset_W, from_frames)
     verdict = judge(
         spec,
         built.terrain,
         result.touchdown,
-        result.site_W,
+        site_true,
         fuel_exhausted=physics.fuel_exhausted,
         guidance_failed=bool(result.touchdown is None and g["fallbacks"]),
         no_safe_site=(sel is None or sel.site_W is None) and spec.hda.selector != "ils",
@@ -196,7 +202,7 @@ def summarise(
         success=verdict.success,
         failure_modes=list(verdict.failure_modes),
         touchdown=_touchdown(result.touchdown, verdict),
-        site=_site(spec, result.site_W, verdict),
+        site=_site(spec, result.site_W, site_true, verdict),
         hda=_hda(spec, result),
         guidance=GuidanceSummary(
             physics.propellant_used_kg,
@@ -234,7 +240,7 @@ def _touchdown(td, verdict) -> TouchdownSummary | None:
     )
 
 
-def _site(spec: ScenarioSpec, site, verdict) -> SiteSummary:
+def _site(spec: ScenarioSpec, site, site_true, verdict) -> SiteSummary:
     return SiteSummary(
         selector=spec.hda.selector,
         selected_m=None if site is None else _list(site),
@@ -242,6 +248,7 @@ def _site(spec: ScenarioSpec, site, verdict) -> SiteSummary:
         miss_distance_m=verdict.miss_distance_m,
         distance_from_ils_m=None if site is None else float(math.hypot(site[0], site[1])),
         truly_safe=verdict.site_truly_safe,
+        true_m=None if site_true is None else _list(site_true),
     )
 
 

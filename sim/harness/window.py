@@ -6,6 +6,8 @@ not the rest of the flight (`lander bench hda`, the SfM-against-truth tests).
 
 from __future__ import annotations
 
+import numpy as np
+
 from guidance.attitude import AttitudeController
 from guidance.controller import approach_hold
 from hda.types import Frame
@@ -14,14 +16,14 @@ from sim.harness.runner import vehicle_params
 from sim.harness.sensors import camera_mount, frame_times_s, nav_camera_pose
 from sim.scenario import ScenarioSpec
 from sim.world.build import Built, build
-from sim.world.camera import Camera
+from sim.world.camera import Camera, camera_pose
 from sim.world.labels import TruthLabeller
 from sim.world.physics import Physics
 
 
 def render_imaging_window(
     spec: ScenarioSpec, run_index: int = 0, terrain_seed: int | None = None
-) -> tuple[list, Built]:
+) -> tuple[list, Built, np.ndarray]:
     """The imaging window's frames of a scenario, flown open loop as the closed loop would.
 
     Args:
@@ -29,8 +31,10 @@ def render_imaging_window(
         run_index, terrain_seed: the run's index and terrain seed (`sim.world.build.build`;
             a campaign's run ``i`` has index ``i`` and the terrain seed it drew).
 
-    Returns the HDA frames (RGB, K, navigation pose, truth labels) and the built world,
-    whose terrain is the truth to compare the HDA's products with.
+    Returns the HDA frames (RGB, K, navigation pose, truth labels), the built world,
+    whose terrain is the truth to compare the HDA's products with, and the frames'
+    navigation error (the mean of navigation minus true camera position, m; as
+    `CameraSensor.nav_offset_W`): what the HDA places from the frames is off by it.
     """
     built = build(spec, run_index, terrain_seed)
     physics = Physics(built.world)
@@ -39,7 +43,7 @@ def render_imaging_window(
     lab = TruthLabeller.for_scenario(built.terrain, spec)
     R_BC, r_BC = camera_mount(physics, cam)
     att = AttitudeController(vehicle_params(spec))
-    frames = []
+    frames, offsets = [], []
     shots = frame_times_s(spec)
     substeps = max(1, round(1.0 / (spec.guidance.control_hz * physics.model.opt.timestep)))
     while shots:
@@ -48,6 +52,7 @@ def render_imaging_window(
             shots.pop(0)
             f = cam.render(physics.data, physics.time_s)
             pose = nav_camera_pose(n, R_BC, r_BC)
+            offsets.append(pose.r_W - camera_pose(built.world, physics.data).r_W)
             frames.append(
                 Frame(
                     f.rgb,
@@ -63,4 +68,4 @@ def render_imaging_window(
         for _ in range(substeps):
             physics.step(cmd.thrust_N, cmd.torque_B_Nm)
     cam.close()
-    return frames, built
+    return frames, built, np.mean(offsets, axis=0)

@@ -20,7 +20,7 @@ def nominal_window():
 
 @pytest.fixture(scope="module")
 def nominal_result(nominal_window):
-    frames, _ = nominal_window
+    frames, _, _ = nominal_window
     spec = load_scenario("scenarios/nominal.yaml")
     config = HdaConfig(
         detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features
@@ -29,7 +29,7 @@ def nominal_result(nominal_window):
 
 
 def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
-    _, built = nominal_window
+    _, built, _ = nominal_window
     P = nominal_result.diagnostics.points_W
     assert len(P) > 500
     err = np.abs(P[:, 2] - built.terrain.top_elevation(P[:, 0], P[:, 1]))
@@ -46,10 +46,36 @@ def test_sfm_points_lie_on_the_true_dem(nominal_window, nominal_result):
     assert np.median(err) <= 0.5
 
 
+def test_the_hda_world_is_off_the_truth_by_the_navigation_error():
+    # Why the judge moves an HDA site by the window's navigation error
+    # (`sim.harness.judge.true_site_W`): SfM triangulates from the navigation poses, so
+    # its points are the true ground shifted by that error. Checked against the DEM.
+    bias_m = np.array([3.0, -2.0, 1.5])
+    spec = load_scenario(
+        "scenarios/nominal.yaml", [f"navigation.position_bias_m={bias_m.tolist()}"]
+    )
+    frames, built, nav_offset_W = render_imaging_window(spec)
+    np.testing.assert_allclose(nav_offset_W, bias_m, atol=1e-6)
+    config = HdaConfig(
+        detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features
+    )
+    P = HdaPipeline(config).run(frames).diagnostics.points_W
+    assert len(P) > 500
+
+    def to_dem_m(Q):
+        return float(np.median(np.abs(Q[:, 2] - built.terrain.top_elevation(Q[:, 0], Q[:, 1]))))
+
+    as_placed, moved_back = to_dem_m(P), to_dem_m(P - nav_offset_W)
+    print(
+        f"\nSfM with a nav bias: to the DEM {as_placed:.2f} m as placed, {moved_back:.2f} m less it"
+    )
+    assert moved_back <= 0.5 < 1.0 <= as_placed
+
+
 def test_sfm_straight_down_the_line_of_sight_is_worse(nominal_window):
     # The design choice behind the default cross-track approach velocity (README).
     spec = load_scenario("scenarios/nominal.yaml", ["approach.velocity_mps=[7.0, 0.0, -7.0]"])
-    frames, built = render_imaging_window(spec)
+    frames, built, _ = render_imaging_window(spec)
     config = HdaConfig(
         detector="labels", site_finder="distance", n_orb_features=spec.hda.sfm_features
     )
@@ -60,7 +86,7 @@ def test_sfm_straight_down_the_line_of_sight_is_worse(nominal_window):
 
 
 def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
-    _, built = nominal_window
+    _, built, _ = nominal_window
     sites = nominal_result.sites[:3]
     assert sites, nominal_result.reason
     for s in sites:

@@ -170,6 +170,25 @@ def test_faults_run_to_the_end_and_are_recorded(tmp_path):
     assert 0.5 < s["site"]["miss_distance_m"] < 1.5
 
 
+def test_a_site_is_judged_where_it_lies_in_the_truth():
+    # Under a navigation bias the HDA's site, placed from the frames' navigation poses,
+    # lies off by the bias in the truth, and guidance, flying on the same navigation,
+    # lands right on it; the oracle's site is placed in the truth, and the lander lands
+    # off it by the bias.
+    bias = [2.0, -1.5, 0.0]
+    fault = f"navigation.position_bias_m={bias}"
+    hda = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=perfect_perception", fault)
+    site = hda["site"]
+    np.testing.assert_allclose(site["true_m"], np.subtract(site["selected_m"], bias), atol=1e-6)
+    final = np.array(hda["touchdown"]["position_m"][:2])
+    assert np.hypot(*(final - site["true_m"][:2])) == pytest.approx(site["miss_distance_m"])
+    assert site["miss_distance_m"] < 0.3
+    assert np.hypot(*(final - site["selected_m"][:2])) > 2.0
+    oracle = fly("scenarios/benign.yaml", *SMALL_CAMERA, "hda.selector=oracle", fault)
+    assert oracle["site"]["true_m"] == oracle["site"]["selected_m"]
+    assert oracle["site"]["miss_distance_m"] == pytest.approx(np.hypot(*bias[:2]), abs=0.3)
+
+
 def test_selection_later_than_the_budget_keeps_the_ils():
     s = fly(
         "scenarios/benign.yaml",

@@ -27,7 +27,7 @@ from sim.world.truth import safety_map as truth_safety_map
 
 def ranked_sites_against_truth(seed: int) -> list[dict]:
     spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
-    frames, built = render_imaging_window(spec)
+    frames, built, _ = render_imaging_window(spec)
     # Every site, and the shading term computed (weight 1: the term is the spread over
     # SHADING_REF); the order of the sites does not matter here.
     config = replace(

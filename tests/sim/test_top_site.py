@@ -60,13 +60,18 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
         assert row["terrain_seed"] == dispersion_values(spec, 3, i)[1]
         run = list(campaign_runs(spec, i + 1, 3))[i]
         terrain = build(run.spec, i, run.terrain_seed).terrain
+        # Each site is judged where it lies in the truth: off its navigation-world place by
+        # the run's navigation bias, as `lander mc` draws it.
+        values = dispersion_values(spec, 3, i)[0]
+        bias = np.array([values[f"nav_position_bias_{a}_m"] for a in "xy"])
         for name in ("hda", "perfect_perception", "wide"):
             v = row[name]
             if v["site_m"] is None:
                 assert v["truly_safe"] is False and v["reason"] and v["truth"] is None
                 continue
             sited += 1
-            slope_deg, height_m = _disc_truth(terrain, *v["site_m"])
+            assert v["true_m"] == pytest.approx(np.subtract(v["site_m"], bias), abs=0.011)
+            slope_deg, height_m = _disc_truth(terrain, *v["true_m"])
             assert v["truth"]["slope_deg"] == pytest.approx(slope_deg, abs=0.01)
             assert v["truth"]["hazard_height_m"] == pytest.approx(height_m, abs=2e-3)
             assert v["truly_safe"] == (slope_deg <= 10.0 and height_m <= 0.3), (i, name, v)
@@ -74,7 +79,7 @@ def test_lander_sites_judges_the_campaigns_runs_against_the_truth(tmp_path, caps
             # (the positions are rounded to 1 cm: a verdict within 5 mm of a tolerance may
             # go either way).
             assert v["ranked_m"][0] == v["site_m"]
-            verdicts = [_verdict(*_disc_truth(terrain, *xy)) for xy in v["ranked_m"]]
+            verdicts = [_verdict(*_disc_truth(terrain, *(xy - bias))) for xy in v["ranked_m"]]
             k = v["first_safe_rank"]
             before = verdicts if k is None else verdicts[: k - 1]
             assert True not in before and (k is None or verdicts[k - 1] is not False), (i, v)
