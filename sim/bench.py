@@ -107,9 +107,9 @@ def bench_hda(scenario: str | None = None, repeats: int | None = None) -> int:
 
     n_runs = repeats or 100
     spec = _spec(scenario)
-    frames, built, _ = render_imaging_window(spec)
+    frames, built, nav_offset_W = render_imaging_window(spec)
     print(f"HDA bench on {len(frames)} rendered frames of {spec.name} (imaging window)")
-    _bench_hda_as_flown(spec, frames, built.terrain, n_runs)
+    _bench_hda_as_flown(spec, frames, built.terrain, n_runs, nav_offset_W)
     mask_quadtree_ms = None
     for finder in ("quadtree", "distance"):
         # The paper's scale of features (4000), and what the scenario flies.
@@ -148,12 +148,14 @@ HDA_TARGET_S = 0.30  # the whole HDA on the imaging window, network included (is
 LOOP_TARGET_S = 5.0  # one nominal.yaml run, wall (issue 20)
 
 
-def _bench_hda_as_flown(spec, frames, terrain, n_runs: int) -> None:
+def _bench_hda_as_flown(spec, frames, terrain, n_runs: int, nav_offset_W) -> None:
     """The scenario's own pipeline (its detector, site finder, features), end to end, with
     the accuracy of what it measures against the terrain's truth: the median vertical
     distance of the triangulated points to the DEM, and each ranked site's slope against
     the slope of the truth's footprint under it (the judge's). Beside it the reference:
-    the same pipeline with the earlier, checked tracking (sfm_matcher 'guided_checked')."""
+    the same pipeline with the earlier, checked tracking (sfm_matcher 'guided_checked').
+    Points and sites are held against the truth where they lie: less the frames'
+    navigation error ``nav_offset_W`` (`sim.harness.judge.true_site_W`)."""
     from dataclasses import replace
 
     from hda.bench import bench_hda as run
@@ -178,11 +180,11 @@ def _bench_hda_as_flown(spec, frames, terrain, n_runs: int) -> None:
     for name, c, dd in ((cfg.sfm_matcher, cfg, d), (ref.sfm_matcher, ref, d_ref)):
         print(
             f"   {name:<15} SfM {1e3 * dd['stages']['sfm']['mean_s']:6.1f} ms; "
-            + _accuracy(c, frames, terrain)
+            + _accuracy(c, frames, terrain, nav_offset_W)
         )
 
 
-def _accuracy(cfg, frames, terrain) -> str:
+def _accuracy(cfg, frames, terrain, nav_offset_W) -> str:
     """Points to the DEM and site slopes to the truth, of one pipeline run, as a line."""
     import numpy as np
 
@@ -192,6 +194,7 @@ def _accuracy(cfg, frames, terrain) -> str:
     P = result.diagnostics.points_W
     text = "no points"
     if P is not None and len(P):
+        P = P - nav_offset_W
         dz = np.abs(P[:, 2] - terrain.elevation(P[:, 0], P[:, 1]))
         text = (
             f"{len(P)} points, to the DEM median {np.median(dz):.3f} m, "
@@ -199,7 +202,7 @@ def _accuracy(cfg, frames, terrain) -> str:
         )
     errors = []
     for s in result.sites[:3]:
-        x, y = float(s.centre_W[0]), float(s.centre_W[1])
+        x, y = (float(v) for v in s.centre_W[:2] - nav_offset_W[:2])
         truth = terrain.footprint(x, y, radius_m=cfg.vfde_m / 2)
         errors.append(f"({x:.0f}, {y:.0f}) {abs(s.slope_deg - truth.slope_deg):.2f}")
     sites = ", ".join(errors) if errors else f"none: {result.reason}"
