@@ -383,21 +383,15 @@ def _write_texture(
         albedo += amp * cv2.resize(noise, (w, h), interpolation=cv2.INTER_CUBIC)
         amp *= 0.6 if fine else 0.5
     albedo = albedo / (albedo.std() + 1e-9)
-    # In place, one (h, w) float32 buffer at a time: the same float32 operations in the
-    # same order as the whole-array expressions (the texels are bit for bit theirs).
-    grey = np.multiply(albedo, 0.07, out=albedo)
-    grey += 0.55
-    np.clip(grey, 0.25, 0.9, out=grey)
+    grey = np.clip(0.55 + 0.07 * albedo, 0.25, 0.9)
     if shadow is not None:
         shade = cv2.resize(
             np.flipud(shadow).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR
         )
-        grey *= 1.0 - (1.0 - _SHADOW_ALBEDO_FACTOR) * shade
-    img = np.full((h, w, nch), 255, np.uint8)
-    channel = np.empty_like(grey)
-    for c, tint in enumerate((1.0, 0.98, 0.95)):
-        np.multiply(grey, tint, out=channel)
-        channel *= 255
-        img[..., c] = channel  # truncated to uint8, as astype does
+        grey = grey * (1.0 - (1.0 - _SHADOW_ALBEDO_FACTOR) * shade)
+    rgb = np.stack([grey * 1.0, grey * 0.98, grey * 0.95], axis=-1)
+    img = (rgb * 255).astype(np.uint8)
+    if nch == 4:
+        img = np.concatenate([img, np.full((h, w, 1), 255, np.uint8)], axis=-1)
     adr = model.tex_adr[tid]
     model.tex_data[adr : adr + img.size] = img.ravel()
