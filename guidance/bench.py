@@ -2,8 +2,8 @@
 
 For the default lander on the 400 m / 400 m approach, to the ILS and a few diverts:
 cold solves (no warm start), warm re-plans from perturbed states along the plan (as
-the loop's 1 Hz re-planning sees them, `REPLAN_PERIOD_S`), and the propellant against the cvxpy/Clarabel
-LCvx reference on the same grid at the planner's final time. The reference is timed on
+the loop's 1 Hz re-planning sees them, `REPLAN_PERIOD_S`), and the propellant against
+the cvxpy/Clarabel LCvx reference on the same grid at the planner's final time. The reference is timed on
 the same re-plan states (every REFERENCE_EVERY-th), so the two solve times stand side
 by side.
 
@@ -245,8 +245,8 @@ def _start_state(vehicle: VehicleParams) -> NavState:
 
 
 def _warm_replans(planner, reference, nominal, target_W, start, rng, acc) -> int:
-    """Re-plans every REPLAN_PERIOD_S along the nominal plan, from perturbed states, warm-started,
-    the convex reference on every REFERENCE_EVERY-th; appends to acc = (warm_ms,
+    """Re-plans every REPLAN_PERIOD_S along the nominal plan, from perturbed states,
+    warm-started, the convex reference on every REFERENCE_EVERY-th; appends to acc = (warm_ms,
     warm_iters, ref_ms, clarabel_ms, warm_ref_diff) and returns the failures."""
     warm_ms, warm_iters, ref_ms, clarabel_ms, warm_ref_diff = acc
     failures = 0

@@ -5,11 +5,12 @@ rendered once, the pipeline runs on it with the scenario's HDA settings (second 
 included) under each variant (a detector, or a set of `HdaConfig` changes), and the
 centre of its top site, where it lies in the truth (less the window's navigation error,
 `sim.harness.judge.true_site_W`, as a flown run's judge takes it), is judged by
-`Terrain.footprint` (a VFDE disc within the slope and hazard tolerances). The runs are a scenario's seeds as `lander run --seed` flies them, or
-the first runs of a campaign with their dispersions as `lander mc` draws them; every
-variant sees the same frames, so two variants compare run by run (`lander sites`). Used
-by the slow tests of tests/loop/test_hda_loop.py and by `lander ship-model --loop-seeds
-N`, which writes the counts into the model card.
+`Terrain.footprint` (a VFDE disc within the slope and hazard tolerances). The runs are
+a scenario's seeds as `lander run --seed` flies them, or the first runs of a campaign
+with their dispersions as `lander mc` draws them; every variant sees the same frames, so
+two variants compare run by run (`lander sites`). Used by the slow tests of
+tests/loop/test_hda_loop.py and by `lander ship-model --loop-seeds N`, which writes the
+counts into the model card.
 """
 
 from __future__ import annotations
@@ -74,9 +75,10 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         name -> {"truly_safe": bool (False when no site), "site_m": [x, y] or None (in
         the frames' navigation world, as guidance gets it), "true_m": where that lies in
         the truth (the truth judges every site there), "second_look": the look that
-        found it (None: the strict pass), "reason": why no site, "truth": the site's disc in the truth (slope, hazard height: the larger of
-        the relief off its plane and the tallest rock in it) or None, "ranked_m": every
-        ranked site's [x, y] in rank order, "first_safe_rank": the rank of the best-ranked
+        found it (None: the strict pass), "reason": why no site, "truth": the site's disc
+        in the truth (slope, hazard height: the larger of the relief off its plane and
+        the tallest rock in it) or None, "ranked_m": every ranked site's [x, y] in rank
+        order (navigation world), "first_safe_rank": the rank of the best-ranked
         truly safe site (None: none is), which tells a loss of finding (no safe site
         ranked) from a loss of ranking (one ranked below an unsafe one)}.
     """
