@@ -11,7 +11,7 @@ way the outcome is an event of the run.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -19,6 +19,16 @@ from guidance.types import NavState
 from hda.types import Frame
 from sim.scenario import ScenarioSpec
 from sim.selectors import Selection
+
+
+class WindowFrames(Protocol):
+    """The imaging window's frames as the camera delivers them (`CameraSensor`)."""
+
+    nav_offset_W: np.ndarray  # the frames' navigation minus their true position [m]
+
+    def frames(self) -> list[Frame]:
+        """The window's frames (waits for those still rendering)."""
+        ...
 
 
 def selection_latency_s(spec: ScenarioSpec, selection: Selection) -> tuple[float, str]:
@@ -52,21 +62,24 @@ class HdaLink:
         self.wall_s = {"selection_s": 0.0}
         self.selection_done_wall: float | None = None  # perf_counter when it was made
 
-    def update(self, t: float, nav: NavState, frames: Callable[[], list[Frame]], pilot) -> None:
+    def update(self, t: float, nav: NavState, camera: WindowFrames, pilot) -> None:
         """Select when the window has closed; apply the selection when its latency is over.
 
-        ``frames()`` gives the window's frames; it is called once, when the window has
-        closed (the camera may still be rendering until then).
+        ``camera.frames()`` gives the window's frames; it is called once, when the window
+        has closed (the camera may still be rendering until then).
         """
         if self.selection is None and t >= self._window_end_s - 1e-9:
-            frames_now = frames()
+            frames_now = camera.frames()
             t0 = time.perf_counter()
             self.selection = self._selector.select(frames_now, pilot.reachability(nav))
             self.selection_done_wall = time.perf_counter()
             self.wall_s["selection_s"] += self.selection_done_wall - t0
             self.latency_s, self.latency_source = selection_latency_s(self._spec, self.selection)
             self._due_s = t + self.latency_s
-            self._recorder.log_selection(t, self.selection)
+            # What a selector places from the frames lies off by their navigation error
+            # in the truth; the recording draws it where it lies (the judge's rule).
+            offset_W = camera.nav_offset_W if self._selector.needs_frames else np.zeros(3)
+            self._recorder.log_selection(t, self.selection, offset_W)
         if self._due_s is not None and self.applied_s is None and t >= self._due_s:
             self.applied_s = t
             self._apply(t, pilot)

@@ -70,13 +70,13 @@ def fly(
     while not task.over(physics):
         nav = navigation.estimate(physics)
         camera.sense(nav)
-        link.update(physics.time_s, nav, camera.frames, pilot)
+        link.update(physics.time_s, nav, camera, pilot)
         cmd = pilot.command(nav, physics.time_s)
         with clock("physics_s"):
             touched = physics.advance(cmd, dt_s, watch_touchdown=not task.landed)
             task.observe(physics, touched, lambda: pilot.touchdown(navigation.estimate(physics)))
         with clock("recording_s"):
-            recorder.log_state(physics.time_s, physics, cmd, pilot.controller)
+            recorder.log_state(physics.time_s, physics, cmd, pilot.controller, navigation.error_W)
     camera.finish()  # the last frames' truth, still rendering, reaches the recorder
     return FlightResult(
         touchdown=task.result(physics),

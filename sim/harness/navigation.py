@@ -59,6 +59,10 @@ class Navigation:
         self.rng = rng
         self.mass_bias_kg = mass_bias_kg
         self.bias_step_applied = False
+        # The last estimate's position minus the truth then [m]: what guidance's plans,
+        # made in the navigation world, are off by in the truth (the recording draws them
+        # there).
+        self.error_W = np.zeros(3)
 
     def position_bias_W(self, t_s: float) -> np.ndarray:
         """The position bias in force at time t."""
@@ -78,6 +82,7 @@ class Navigation:
         q = physics.q_WB
         if s.position_noise_m > 0:
             r = r + self.rng.normal(0.0, s.position_noise_m, 3)
+        self.error_W = r - physics.r_W
         if s.velocity_noise_mps > 0:
             v = v + self.rng.normal(0.0, s.velocity_noise_mps, 3)
         if s.attitude_noise_deg > 0:

@@ -201,16 +201,22 @@ class Recorder:
         if label is not None:
             rec.log(f"{CAMERA}/labels", rr.SegmentationImage(label, opacity=0.6))
 
-    def log_selection(self, t_s: float, selection) -> None:
-        """Ranked sites (3D and in the reference image) and the HDA's products, if any."""
+    def log_selection(self, t_s: float, selection, offset_W=None) -> None:
+        """Ranked sites (3D and in the reference image) and the HDA's products, if any.
+
+        offset_W: (3,) navigation minus truth of what the selector placed (the frames'
+            navigation error, `CameraSensor.nav_offset_W`; None or zeros for a selector
+            that reads the truth): the 3D sites and SfM points are drawn that much back,
+            where they lie on the recorded terrain (`sim.harness.judge.true_site_W`)."""
         self._time(t_s)
         rec = self.rec
+        offset_W = np.zeros(3) if offset_W is None else np.asarray(offset_W, float)
         ranked = [s for s in selection.sites if "centre_m" in s]
         if ranked:
             rec.log(
                 SITES,
                 rr.Points3D(
-                    [s["centre_m"] for s in ranked],
+                    np.array([s["centre_m"] for s in ranked], float) - offset_W,
                     radii=[1.2] + [0.6] * (len(ranked) - 1),
                     colors=[_SITE_COLORS[0]] + [_SITE_COLORS[1]] * (len(ranked) - 1),
                     labels=[_site_label(s) for s in ranked],
@@ -266,12 +272,17 @@ class Recorder:
                     ),
                 )
         if len(d.points_W):
-            rec.log(SFM_POINTS, rr.Points3D(d.points_W, radii=0.1, colors=[(0, 200, 255)]))
+            points_W = np.asarray(d.points_W, float) - offset_W
+            rec.log(SFM_POINTS, rr.Points3D(points_W, radii=0.1, colors=[(0, 200, 255)]))
 
-    def log_state(self, t_s: float, physics, cmd, controller) -> None:
+    def log_state(self, t_s: float, physics, cmd, controller, nav_error_W=None) -> None:
         """Lander pose, trajectories and plots, at the recording rate (called once per
         control step: the calls are counted as the ``step`` timeline). Everything is
-        buffered and sent as columns at `close`."""
+        buffered and sent as columns at `close`.
+
+        nav_error_W: (3,) the step's navigation minus true position (`Navigation.error_W`):
+            a new plan, made in the navigation world, is drawn that much back, so that it
+            starts at the lander and ends where it lands."""
         step, self._steps = self._steps, self._steps + 1
         if t_s + 1e-9 < self._next_s:
             return
@@ -294,7 +305,10 @@ class Recorder:
         plan = getattr(controller, "plan", None)
         if plan is not None and plan is not self._last_plan and plan.ok:
             self._last_plan = plan
-            self._plan_rows.append((float(t_s), step, np.asarray(plan.r_W, float)))
+            r_plan_W = np.asarray(plan.r_W, float)
+            if nav_error_W is not None:
+                r_plan_W = r_plan_W - np.asarray(nav_error_W, float)
+            self._plan_rows.append((float(t_s), step, r_plan_W))
 
     def _send_states(self) -> None:
         """The buffered states, trajectory strips and plans as columns on both timelines

@@ -189,6 +189,49 @@ def test_a_site_is_judged_where_it_lies_in_the_truth():
     assert oracle["site"]["miss_distance_m"] == pytest.approx(np.hypot(*bias[:2]), abs=0.3)
 
 
+def test_the_recording_draws_the_hdas_products_where_they_lie_in_the_truth(tmp_path):
+    # Under a navigation bias the HDA's site, its SfM points and guidance's plans are in
+    # the navigation world; the recording draws them back in the truth, on the recorded
+    # terrain: the site at the judge's true site, the points on the ground, each plan
+    # starting at the lander and ending where it landed.
+    bias = np.array([2.0, -1.5, 1.0])
+    out = tmp_path / "run"
+    s = fly(
+        "scenarios/benign.yaml",
+        *SMALL_CAMERA,
+        "hda.selector=perfect_perception",
+        f"navigation.position_bias_m={bias.tolist()}",
+        out=out,
+    )
+    rrd = out / "run.rrd"
+    site = s["site"]
+    (sites,) = _points(rrd, "/world/sites")
+    np.testing.assert_allclose(sites[0][:2], site["true_m"][:2], atol=1e-3)
+    assert np.hypot(*(sites[0][:2] - np.array(site["selected_m"][:2]))) > 2.0
+    mesh = _points(rrd, "/world/terrain")[0]
+    xs, ys = np.unique(mesh[:, 0]), np.unique(mesh[:, 1])
+    z = mesh[:, 2].reshape(len(ys), len(xs))
+    (points,) = _points(rrd, "/world/sfm/points")
+    j = np.clip(np.searchsorted(xs, points[:, 0]), 1, len(xs) - 1)
+    i = np.clip(np.searchsorted(ys, points[:, 1]), 1, len(ys) - 1)
+    dz = points[:, 2] - 0.25 * (z[i, j] + z[i - 1, j] + z[i, j - 1] + z[i - 1, j - 1])
+    assert abs(np.median(dz)) < 0.25, np.median(dz)  # 1 m above the ground as placed
+    t, xyz = _columns(rrd, "/world/lander", "Transform3D:translation")
+    track = np.array([np.ravel(v) for v in xyz])
+    tp, plans = _columns(rrd, "/world/trajectory/plan", "LineStrips3D:strips")
+    assert len(plans) >= 5
+    # Before the site is applied the plans aim at the ILS (the origin of the navigation
+    # world), after it at the site; both are drawn where they lie in the truth.
+    targets = [-bias[:2], np.array(site["true_m"][:2])]
+    ends = []
+    for when, rows in zip(tp, plans, strict=True):
+        plan = np.array(rows[0])
+        assert np.linalg.norm(plan[0] - track[int(np.searchsorted(t, when))]) < 1.5
+        ends.append(min(range(2), key=lambda k: np.linalg.norm(plan[-1][:2] - targets[k])))
+        assert np.linalg.norm(plan[-1][:2] - targets[ends[-1]]) < 1e-3
+    assert ends == sorted(ends) and ends[0] == 0 and ends[-1] == 1
+
+
 def test_selection_later_than_the_budget_keeps_the_ils():
     s = fly(
         "scenarios/benign.yaml",
