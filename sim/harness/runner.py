@@ -93,8 +93,6 @@ def run_one(
     # The camera is made with the world: its heightfield upload runs on its own thread
     # while the rest of the run is set up.
     needs_frames = SELECTORS.lookup(spec.hda.selector).needs_frames
-    if recording:
-        _import_recording_beside()
     built = build(spec, run_index, terrain_seed, camera=needs_frames or recording)
     built_wall = time.perf_counter()
     camera = built.camera
@@ -139,18 +137,6 @@ def run_one(
     }
     summary.wall_s = time.perf_counter() - wall0
     return summary.to_dict()
-
-
-def _import_recording_beside() -> None:
-    """Import the recorder (rerun: 0.4 to 0.7 s) on a thread of its own, beside the
-    terrain's build, whose NumPy and OpenCV work releases the GIL; `_fly_recorded`'s
-    import then waits for it (Python's import lock) instead of doing it in series."""
-    import importlib
-    import threading
-
-    threading.Thread(
-        target=importlib.import_module, args=("sim.harness.recording",), daemon=True
-    ).start()
 
 
 def _milestones_s(wall0: float, stamps: dict[str, float | None]) -> dict[str, float]:
