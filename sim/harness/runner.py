@@ -8,7 +8,6 @@ and ``run.rrd`` atomically and turns an internal error into a ``sim_error`` summ
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -71,9 +70,6 @@ def planning_vehicle(spec: ScenarioSpec, vehicle: VehicleParams) -> VehicleParam
     )
 
 
-_BACKGROUND = ThreadPoolExecutor(1, thread_name_prefix="planner-build")
-
-
 def run_one(
     spec: ScenarioSpec,
     run_index: int = 0,
@@ -97,9 +93,6 @@ def run_one(
     # The camera is made with the world: its heightfield upload runs on its own thread
     # while the rest of the run is set up.
     needs_frames = SELECTORS.lookup(spec.hda.selector).needs_frames
-    # The planner (four IPOPT solvers, about 0.3 s, partly outside the GIL) is built
-    # beside the world's.
-    controller_future = _BACKGROUND.submit(make_controller, spec)
     built = build(spec, run_index, terrain_seed, camera=needs_frames or recording)
     built_wall = time.perf_counter()
     camera = built.camera
@@ -115,7 +108,7 @@ def run_one(
             -truth.get("mass_offset_kg", 0.0),
         )  # fmt: skip
         selector = make_selector(spec, built.terrain)
-        controller = controller_future.result()
+        controller = make_controller(spec)
         result, recording_s = _fly_recorded(
             spec, run_index, out_dir if recording else None, built, physics, navigation, camera,
             selector, controller,
