@@ -284,6 +284,14 @@ class Recorder:
             a new plan, made in the navigation world, is drawn that much back, so that it
             starts at the lander and ends where it lands."""
         step, self._steps = self._steps, self._steps + 1
+        # Every new plan, at the step that made it (not only at the recording rate).
+        plan = getattr(controller, "plan", None)
+        if plan is not None and plan is not self._last_plan and plan.ok:
+            self._last_plan = plan
+            r_plan_W = np.asarray(plan.r_W, float)
+            if nav_error_W is not None:
+                r_plan_W = r_plan_W - np.asarray(nav_error_W, float)
+            self._plan_rows.append((float(t_s), step, r_plan_W))
         if t_s + 1e-9 < self._next_s:
             return
         self._next_s = t_s + self.period_s
@@ -302,13 +310,6 @@ class Recorder:
         n = len(st["r_W"])
         if n % _TRACK_EVERY == 1:  # the whole flown strip, now and then
             self._track_rows.append((float(t_s), step, n))
-        plan = getattr(controller, "plan", None)
-        if plan is not None and plan is not self._last_plan and plan.ok:
-            self._last_plan = plan
-            r_plan_W = np.asarray(plan.r_W, float)
-            if nav_error_W is not None:
-                r_plan_W = r_plan_W - np.asarray(nav_error_W, float)
-            self._plan_rows.append((float(t_s), step, r_plan_W))
 
     def _send_states(self) -> None:
         """The buffered states, trajectory strips and plans as columns on both timelines

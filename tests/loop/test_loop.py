@@ -105,8 +105,9 @@ def test_recorded_trajectories_grow_with_the_flight_and_show_each_new_plan(benig
     assert len(plans) >= 5 and np.all(np.diff(tp) > 0)
     for when, rows in zip(tp, plans, strict=True):
         plan = np.array(rows[0])
-        i = int(np.searchsorted(t, when))
-        assert np.linalg.norm(plan[0] - track[i]) < 5.0  # nav's state, at most a step old
+        # Made one control step (0.02 s) before its row, at the lander (10 Hz track).
+        was = [np.interp(when - 0.02, t, track[:, axis]) for axis in range(3)]
+        assert np.linalg.norm(plan[0] - was) < 0.1
         assert np.linalg.norm(plan[-1][:2] - np.array(s["site"]["selected_m"])[:2]) < 1e-3
 
 
@@ -226,7 +227,9 @@ def test_the_recording_draws_the_hdas_products_where_they_lie_in_the_truth(tmp_p
     ends = []
     for when, rows in zip(tp, plans, strict=True):
         plan = np.array(rows[0])
-        assert np.linalg.norm(plan[0] - track[int(np.searchsorted(t, when))]) < 1.5
+        # Made one control step (0.02 s) before its row: where the lander was then.
+        was = [np.interp(when - 0.02, t, track[:, axis]) for axis in range(3)]
+        assert np.linalg.norm(plan[0] - was) < 0.1  # 10 Hz track, interpolated
         ends.append(min(range(2), key=lambda k: np.linalg.norm(plan[-1][:2] - targets[k])))
         assert np.linalg.norm(plan[-1][:2] - targets[ends[-1]]) < 1e-3
     assert ends == sorted(ends) and ends[0] == 0 and ends[-1] == 1
