@@ -33,12 +33,14 @@ TOP_SITE_SCENARIOS = ("scenarios/hazardous.yaml", "scenarios/low_sun.yaml", "sce
 
 @dataclass(frozen=True)
 class StudyRun:
-    """One run of a top-site study: its name, spec, index and terrain seed."""
+    """One run of a top-site study: its name, spec, index, terrain seed and truth
+    dispersions (`sim.campaign.dispersions.sample_run`; None: none)."""
 
     label: str
     spec: ScenarioSpec
     run_index: int = 0
     terrain_seed: int | None = None
+    truth: dict | None = None
 
 
 def seed_runs(scenario: str, seeds, overrides=()) -> Iterator[StudyRun]:
@@ -49,11 +51,11 @@ def seed_runs(scenario: str, seeds, overrides=()) -> Iterator[StudyRun]:
 
 def campaign_runs(spec: ScenarioSpec, n: int, campaign_seed: int = 0) -> Iterator[StudyRun]:
     """Runs 0 to n - 1 of `lander mc SCENARIO --seed campaign_seed` with their dispersions."""
-    from sim.campaign.dispersions import sample_run
+    from sim.campaign.dispersions import sample_run, truth_of
 
     for i in range(n):
-        run_spec, _, terrain_seed = sample_run(spec, campaign_seed, i)
-        yield StudyRun(f"run {i}", run_spec, i, terrain_seed)
+        run_spec, values, terrain_seed = sample_run(spec, campaign_seed, i)
+        yield StudyRun(f"run {i}", run_spec, i, terrain_seed, truth_of(spec, values))
 
 
 def config_changes(base: ScenarioSpec, variant: ScenarioSpec) -> dict:
@@ -82,7 +84,9 @@ def judge_top_sites(run: StudyRun, *variants) -> dict[str, dict]:
         truly safe site (None: none is), which tells a loss of finding (no safe site
         ranked) from a loss of ranking (one ranked below an unsafe one)}.
     """
-    frames, built, nav_offset_W = render_imaging_window(run.spec, run.run_index, run.terrain_seed)
+    frames, built, nav_offset_W = render_imaging_window(
+        run.spec, run.run_index, run.terrain_seed, run.truth
+    )
     out = {}
     for variant in variants:
         name, changes = (variant, {"detector": variant}) if isinstance(variant, str) else variant

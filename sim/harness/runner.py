@@ -97,16 +97,7 @@ def run_one(
     built_wall = time.perf_counter()
     camera = built.camera
     try:
-        physics = Physics(
-            built.world,
-            thrust_scale=spec.faults.thrust_scale * truth.get("thrust_scale", 1.0),
-            isp_s=truth.get("isp_s"),
-            mass_offset_kg=truth.get("mass_offset_kg", 0.0),
-        )
-        navigation = Navigation(
-            spec.navigation, spec.faults, built.streams.navigation,
-            -truth.get("mass_offset_kg", 0.0),
-        )  # fmt: skip
+        physics, navigation = flight_physics(spec, built, truth)
         selector = make_selector(spec, built.terrain)
         controller = make_controller(spec)
         result, recording_s = _fly_recorded(
@@ -145,6 +136,23 @@ def _milestones_s(wall0: float, stamps: dict[str, float | None]) -> dict[str, fl
     hands, the selection made, the flight over. Stages overlap, so these say what waited
     for what, where the ``_s`` durations cannot."""
     return {f"{k}_at_s": v - wall0 for k, v in stamps.items() if v is not None}
+
+
+def flight_physics(spec: ScenarioSpec, built, truth: dict | None = None):
+    """The run's (Physics, Navigation): the world as it flies, with the truth's
+    dispersions (``thrust_scale``, ``isp_s``, ``mass_offset_kg``; `run_one`), and the
+    navigation guidance and the camera poses believe (guidance's mass is the nominal)."""
+    truth = truth or {}
+    physics = Physics(
+        built.world,
+        thrust_scale=spec.faults.thrust_scale * truth.get("thrust_scale", 1.0),
+        isp_s=truth.get("isp_s"),
+        mass_offset_kg=truth.get("mass_offset_kg", 0.0),
+    )
+    navigation = Navigation(
+        spec.navigation, spec.faults, built.streams.navigation, -truth.get("mass_offset_kg", 0.0)
+    )
+    return physics, navigation
 
 
 def make_controller(spec: ScenarioSpec) -> Controller:

@@ -11,25 +11,29 @@ import numpy as np
 from guidance.attitude import AttitudeController
 from guidance.controller import approach_hold
 from hda.types import Frame
-from sim.harness.navigation import Navigation
-from sim.harness.runner import vehicle_params
+from sim.harness.runner import flight_physics, vehicle_params
 from sim.harness.sensors import camera_mount, frame_times_s, nav_camera_pose
 from sim.scenario import ScenarioSpec
 from sim.world.build import Built, build
 from sim.world.camera import Camera, camera_pose
 from sim.world.labels import TruthLabeller
-from sim.world.physics import Physics
 
 
 def render_imaging_window(
-    spec: ScenarioSpec, run_index: int = 0, terrain_seed: int | None = None
+    spec: ScenarioSpec,
+    run_index: int = 0,
+    terrain_seed: int | None = None,
+    truth: dict | None = None,
 ) -> tuple[list, Built, np.ndarray]:
-    """The imaging window's frames of a scenario, flown open loop as the closed loop would.
+    """The imaging window's frames of a scenario, flown open loop as the closed loop flies
+    it: the same control steps (`Physics.advance` at the control rate) and navigation
+    draws, so the frames are those of `lander run` / `lander mc` bit for bit.
 
     Args:
         spec: the scenario (for a campaign's run, its dispersed spec).
         run_index, terrain_seed: the run's index and terrain seed (`sim.world.build.build`;
             a campaign's run ``i`` has index ``i`` and the terrain seed it drew).
+        truth: the run's truth dispersions (`sim.campaign.dispersions.sample_run`).
 
     Returns the HDA frames (RGB, K, navigation pose, truth labels), the built world,
     whose terrain is the truth to compare the HDA's products with, and the frames'
@@ -37,18 +41,17 @@ def render_imaging_window(
     `CameraSensor.nav_offset_W`): what the HDA places from the frames is off by it.
     """
     built = build(spec, run_index, terrain_seed)
-    physics = Physics(built.world)
-    nav = Navigation(spec.navigation, spec.faults, built.streams.navigation)
+    physics, nav = flight_physics(spec, built, truth)
     cam = Camera(built.world)
     lab = TruthLabeller.for_scenario(built.terrain, spec)
     R_BC, r_BC = camera_mount(physics, cam)
     att = AttitudeController(vehicle_params(spec))
     frames, offsets = [], []
     shots = frame_times_s(spec)
-    substeps = max(1, round(1.0 / (spec.guidance.control_hz * physics.model.opt.timestep)))
-    while shots:
+    dt_s = 1.0 / spec.guidance.control_hz
+    while True:  # one control step a turn, as `sim.harness.loop.fly`
         n = nav.estimate(physics)
-        if physics.time_s >= shots[0] - 1e-9:
+        while shots and physics.time_s >= shots[0] - 1e-9:
             shots.pop(0)
             f = cam.render(physics.data, physics.time_s)
             pose = nav_camera_pose(n, R_BC, r_BC)
@@ -63,9 +66,8 @@ def render_imaging_window(
                     lab.label(f, built.world.rock_geom_to_rock),
                 )
             )
-            continue
-        cmd = approach_hold(n, att, att.vehicle.gravity_mps2)
-        for _ in range(substeps):
-            physics.step(cmd.thrust_N, cmd.torque_B_Nm)
+        if not shots:
+            break
+        physics.advance(approach_hold(n, att, att.vehicle.gravity_mps2), dt_s)
     cam.close()
     return frames, built, np.mean(offsets, axis=0)

@@ -239,3 +239,43 @@ def test_image_terms_rank_safer_sites_on_other_seeds_over_a_plateau_of_weights()
     for w in IMAGE_TERM_WEIGHTS:
         name = f"network_w{w}"
         assert n[name] + m[name] >= n["network_paper_j"] + m["network_paper_j"], name
+
+
+def test_the_window_alone_renders_the_closed_loops_frames_bit_for_bit(monkeypatch):
+    # `lander sites` and the top-site figures render the imaging window open loop; they
+    # judge what `lander mc` flies only if its frames are the flown ones: the same
+    # control steps, navigation draws and truth dispersions (here a thrust error).
+    from sim.campaign.dispersions import sample_run, truth_of
+    from sim.harness.runner import run_one
+    from sim.selectors import HdaSelector
+
+    spec = load_scenario(
+        "scenarios/hazardous.yaml",
+        [
+            "camera.width_px=320",
+            "camera.height_px=240",
+            "sim.record=false",
+            "hda.selector=perfect_perception",
+            "dispersions.thrust_error_sigma=0.03",
+        ],
+    )
+    run_spec, values, terrain_seed = sample_run(spec, 0, 3)
+    truth = truth_of(spec, values)
+    assert truth["thrust_scale"] != 1.0
+    flown = []
+    select = HdaSelector.select
+
+    def seen(self, frames, reachable):
+        flown.extend(frames)
+        return select(self, frames, reachable)
+
+    monkeypatch.setattr(HdaSelector, "select", seen)
+    run_one(run_spec, 3, None, terrain_seed, truth)
+    frames, _, nav_offset_W = render_imaging_window(run_spec, 3, terrain_seed, truth)
+    assert len(frames) == len(flown) == 3
+    for a, b in zip(flown, frames, strict=True):
+        assert a.t_s == b.t_s
+        np.testing.assert_array_equal(a.r_W, b.r_W)
+        np.testing.assert_array_equal(a.R_WC, b.R_WC)
+        np.testing.assert_array_equal(a.image, b.image)
+    assert np.linalg.norm(nav_offset_W) > 0.01  # the run's drawn navigation bias
