@@ -103,7 +103,7 @@ def test_top_sites_slope_matches_the_truth(nominal_window, nominal_result):
 # (19 on the former truth) and 8 / 10 landings (10 before).
 # With the second looks (hda.second_looks, 2026-12-15): labels 18 / 20, network 15 / 20.
 # With the scenarios' two image terms in J (hda.shading; 2026-12-22): network 18 / 20 (the
-# paper's J 15), labels 18 / 20 either way.
+# paper's J 15), labels 18 / 20 either way; the same on the flown frames (2026-12-25).
 NETWORK_TOP_SITE_SAFE_OF_20 = 17  # measured 18
 PAPER_J_TOP_SITE_SAFE_OF_20 = 14  # measured 15
 LABELS_TOP_SITE_SAFE_OF_20 = 17  # measured 18 (14 before the second looks)
@@ -129,7 +129,8 @@ def test_labels_top_site_truly_safe_for_most_of_20_seeds():
 
 
 # low_sun.yaml (8 deg sun), with the second looks and the image terms (2026-12-22):
-# labels 19 / 20 (17 with the paper's J), network 17 / 20 (17 with the paper's J).
+# labels 19 / 20 (17 with the paper's J), network 17 / 20 (17 with the paper's J); on the
+# flown frames (2026-12-25): labels 19, network 17, the network with the paper's J 19.
 LOW_SUN_TOP_SITE_SAFE_OF_20 = {"labels": 18, "network": 16, "network_paper_j": 16}
 
 
@@ -147,7 +148,8 @@ def test_low_sun_top_site_truly_safe_for_most_of_20_seeds():
 
 # paper.yaml (the paper's 2592 x 1944 camera, quadtree_regions), second looks, the image
 # terms (2026-12-22): network 16 / 20, with the paper's J 16; 2026-12-24: network 17, the
-# network of the paper's camera on the full frame (hda/models/full_res) 18.
+# network of the paper's camera on the full frame (hda/models/full_res) 18; on the flown
+# frames (2026-12-25): network 18, the paper's J 17, full frame 18.
 PAPER_TOP_SITE_SAFE_OF_20 = {"network": 15, "network_paper_j": 15, "network_full_res": 17}
 FULL_RES = (
     "network_full_res",
