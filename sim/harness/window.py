@@ -33,7 +33,7 @@ def render_imaging_window(
         spec: the scenario (for a campaign's run, its dispersed spec).
         run_index, terrain_seed: the run's index and terrain seed (`sim.world.build.build`;
             a campaign's run ``i`` has index ``i`` and the terrain seed it drew).
-        truth: the run's truth dispersions (`sim.campaign.dispersions.sample_run`).
+        truth: the run's truth dispersions (`sim.campaign.dispersions.truth_of`; None: none).
 
     Returns the HDA frames (RGB, K, navigation pose, truth labels), the built world,
     whose terrain is the truth to compare the HDA's products with, and the frames'
