@@ -3,9 +3,9 @@
 For the default lander on the 400 m / 400 m approach, to the ILS and a few diverts:
 cold solves (no warm start), warm re-plans from perturbed states along the plan (as
 the loop's 1 Hz re-planning sees them, `REPLAN_PERIOD_S`), and the propellant against
-the cvxpy/Clarabel LCvx reference on the same grid at the planner's final time. The reference is timed on
-the same re-plan states (every REFERENCE_EVERY-th), so the two solve times stand side
-by side.
+the cvxpy/Clarabel LCvx reference on the same grid at the planner's final time. The
+reference is timed on the same re-plan states (every REFERENCE_EVERY-th), so the two
+solve times stand side by side.
 
 The HDA's reachability check (`DivertPlanner.reachable`) per site, cold against warm
 (from the current plan or the previous site's solution), on sites up to 150 m from the

@@ -189,6 +189,7 @@ def _accuracy(cfg, frames, terrain, nav_offset_W) -> str:
     import numpy as np
 
     from hda.pipeline import HdaPipeline
+    from sim.harness.judge import true_site_W
 
     result = HdaPipeline(cfg).run(frames)
     P = result.diagnostics.points_W
@@ -202,7 +203,7 @@ def _accuracy(cfg, frames, terrain, nav_offset_W) -> str:
         )
     errors = []
     for s in result.sites[:3]:
-        x, y = (float(v) for v in s.centre_W[:2] - nav_offset_W[:2])
+        x, y = (float(v) for v in true_site_W(s.centre_W, nav_offset_W, True)[:2])
         truth = terrain.footprint(x, y, radius_m=cfg.vfde_m / 2)
         errors.append(f"({x:.0f}, {y:.0f}) {abs(s.slope_deg - truth.slope_deg):.2f}")
     sites = ", ".join(errors) if errors else f"none: {result.reason}"

@@ -34,7 +34,7 @@ TOP_SITE_SCENARIOS = ("scenarios/hazardous.yaml", "scenarios/low_sun.yaml", "sce
 @dataclass(frozen=True)
 class StudyRun:
     """One run of a top-site study: its name, spec, index, terrain seed and truth
-    dispersions (`sim.campaign.dispersions.sample_run`; None: none)."""
+    dispersions (`sim.campaign.dispersions.truth_of`; None: none)."""
 
     label: str
     spec: ScenarioSpec
