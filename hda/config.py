@@ -87,6 +87,10 @@ class HdaConfig:
         dark_weight: weight of the dark term in J, the share of the site's disc darker
             than `hda.shading.DARK_LEVEL` of its median over `hda.shading.DARK_REF` (the
             small shadows of rocks and sharp relief the detector leaves out).
+        relief_weight: weight of the relief term in J, the relief network's probability
+            that the site's 10 m disc is not truly safe (`hda.relief`: relief a little over
+            the 0.3 m limit, which SfM cannot resolve, seen in the image). 0 (the default)
+            is the paper's J.
         max_divert_m: sites whose centre lies farther than this from the ILS (W's origin),
             horizontally, are dropped [m]: the divert range the mission allows (None: any
             site in view; the simulator sets it to the reach of its terrain's truth,
@@ -145,6 +149,7 @@ class HdaConfig:
     shading_weight: float = 0.0
     shading_blur_m: float = 2.0
     dark_weight: float = 0.0
+    relief_weight: float = 0.0
 
     def __post_init__(self):
         # The detector and site finder names are checked where they are looked up (the
@@ -166,8 +171,8 @@ class HdaConfig:
             )
         if not 0 < self.least_bad_diameter_m <= self.vfde_m:
             raise ValueError("least_bad_diameter_m must be in (0, vfde_m]")
-        if not (self.shading_weight >= 0 and self.dark_weight >= 0):
-            raise ValueError("shading_weight and dark_weight must be >= 0")
+        if not (self.shading_weight >= 0 and self.dark_weight >= 0 and self.relief_weight >= 0):
+            raise ValueError("shading_weight, dark_weight and relief_weight must be >= 0")
         if not self.shading_blur_m > 0:
             raise ValueError("shading_blur_m must be > 0")
         if self.max_divert_m is not None and not self.max_divert_m > 0:

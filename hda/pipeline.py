@@ -2,6 +2,7 @@
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ from hda.detectors import make_detector
 from hda.labels import NOT_SAFE, SHADOW, hazard_mask
 from hda.planes import fit_plane
 from hda.ranking import Reachable, cost_terms, rank_sites
+from hda.relief import ortho_patches, p_unsafe
 from hda.sfm import Sfm
 from hda.shading import DARK_REF, SHADING_REF, site_shading, to_gray
 from hda.sites import make_finder
@@ -364,4 +366,19 @@ class HdaPipeline:
                     (float(cu), float(cv)),
                 )
             )
+        if c.relief_weight > 0 and sites:
+            sites = self._with_relief_terms(sites, ref)
         return sites, fits, rejected
+
+    def _with_relief_terms(self, sites, ref: Frame) -> list:
+        """The sites with the relief term of J: relief_weight times the relief network's
+        P(unsafe) on the site's ortho patch (`hda.relief`). Where the patch leaves the
+        frame the network cannot judge the disc, and unseen ground is not shown safe: P = 1."""
+        centres = np.array([s.centre_W for s in sites], float)
+        patches, whole = ortho_patches(ref.image, centres, ref.K, ref.R_WC, ref.r_W)
+        p = p_unsafe(patches)
+        weight = self.config.relief_weight
+        return [
+            replace(s, cost_terms={**s.cost_terms, "relief": weight * (float(pk) if ok else 1.0)})
+            for s, pk, ok in zip(sites, p, whole, strict=True)
+        ]

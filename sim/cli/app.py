@@ -16,7 +16,7 @@ import threading
 import traceback
 from typing import NoReturn
 
-from sim.cli import bench, mc, runs, ship, sites, train
+from sim.cli import bench, mc, relief, runs, ship, sites, train
 from sim.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     ship.add_parsers(sub)  # ship-model
     mc.add_parser(sub)  # mc run, mc report
     sites.add_parser(sub)  # sites
+    relief.add_parsers(sub)  # relief-dataset, train-relief
     return p
 
 

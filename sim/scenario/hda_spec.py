@@ -246,6 +246,13 @@ class HdaSpec(StrictSpec):
         "rocks and sharp relief the detector leaves out), over 0.05. 0 (the default) with "
         "shading_weight 0: the paper's J; the shipped scenarios set 0.5.",
     )
+    relief_weight: Annotated[float, Field(ge=0)] = Field(
+        HdaConfig.relief_weight,
+        title="Relief term weight",
+        description="Weight of the relief term in the site cost J: the relief network's "
+        "probability (hda/models/site_relief.onnx) that the site's 10 m disc is not truly "
+        "safe, seen in an ortho patch of the reference frame. 0 (the default): the paper's J.",
+    )
     max_divert_m: PosFloat | None = Field(
         HdaConfig.max_divert_m,
         title="Divert range",
