@@ -4,7 +4,7 @@
 
 Each run is a campaign run of the scenario (its dispersions and terrain; `lander mc
 SCENARIO --seed S` run I and on), its imaging window flown as the loop flies it
-(`sim.harness.window`). On the reference frame it cuts ortho patches (`hda.ortho_patches`)
+(`sim.harness.window`). On the reference frame it cuts ortho patches (`hda.relief.ortho_patches`)
 at random ground points, most of them where the disc holds at most 0.5 m of hazard (the
 population the HDA's candidates come from: a site on a boulder is easy), and at every site
 the network and the truth-label HDA rank, and stores each with the footprint truth of its
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hda.relief import ortho_patches
+from hda.relief import PATCH_PX, ortho_patches
 from sim.atomic import atomic_write_bytes
 
 POINTS_PER_RUN = 250  # random ground points kept per run
@@ -123,7 +123,7 @@ def relief_dataset(
                 cols["ranked"].append(is_ranked)
         log(f"{run.label}: {len(cols['safe'])} patches ({time.perf_counter() - t0:.0f} s)")
     arrays = {
-        "patch": np.asarray(cols["patch"], np.uint8).reshape(-1, *ortho_shape()),
+        "patch": np.asarray(cols["patch"], np.uint8).reshape(-1, PATCH_PX, PATCH_PX, 3),
         "centre_W": np.asarray(cols["centre_W"], float).reshape(-1, 3),
         "true_xy_m": np.asarray(cols["true_xy_m"], float).reshape(-1, 2),
         "hazard_height_m": np.asarray(cols["hazard_height_m"], np.float32),
@@ -136,10 +136,3 @@ def relief_dataset(
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(Path(out), buf.getvalue())
     return {"patches": len(arrays["safe"]), "safe": int(arrays["safe"].sum())}
-
-
-def ortho_shape() -> tuple[int, int, int]:
-    """The shape of one patch."""
-    from hda.relief import PATCH_PX
-
-    return (PATCH_PX, PATCH_PX, 3)
