@@ -95,7 +95,7 @@ class Site:
         cost_J: the paper's cost (plus the optional terms); lower is better.
         n_points: number of 3D points in the plane fit.
         cost_terms: the terms of J: 'area', 'slope', 'roughness' and the optional
-            'shading', 'dark' (hda.shading) and 'fuel'.
+            'shading', 'dark' (hda.shading), 'relief' (hda.relief) and 'fuel'.
         centre_px: (u, v) centre in the reference image [px].
         propellant_kg: propellant to reach it, when a reachability callable was given.
     """

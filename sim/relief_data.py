@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hda.footprint import backproject_to_plane
 from hda.relief import PATCH_PX, ortho_patches
 from sim.atomic import atomic_write_bytes
 
@@ -37,8 +38,6 @@ _EDGE = 0.08  # ground points are drawn from the frame less this share at each e
 
 def _random_points(frame, terrain, offset_W, radius_m, rng):
     """Ground points on the frame (W, navigation frame) and the truth at each."""
-    from hda.footprint import backproject_to_plane
-
     h, w = frame.image.shape[:2]
     points, truths = [], []
     n_high = 0

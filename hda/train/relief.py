@@ -30,6 +30,25 @@ HEIGHT_LOSS_WEIGHT = 4.0
 VAL_EVERY = 10  # run index % VAL_EVERY == VAL_EVERY - 1 is validation
 
 
+RELIEF_DATA_KEYS = ("patch", "safe", "hazard_height_m", "run")
+
+
+def check_relief_data(files) -> None:
+    """Raise ValueError naming the file when one is not a `lander relief-dataset` file
+    (not an npz, a pickled array, a missing key, a patch of the wrong shape)."""
+    for f in files:
+        try:
+            with np.load(f, allow_pickle=False) as d:
+                missing = [k for k in RELIEF_DATA_KEYS if k not in d.files]
+                shape = d["patch"].shape if "patch" in d.files else None
+        except (OSError, ValueError, EOFError) as e:
+            raise ValueError(f"{f}: not an npz of plain arrays ({e})") from None
+        if missing:
+            raise ValueError(f"{f}: no {', '.join(missing)}")
+        if shape is None or shape[1:] != (PATCH_PX, PATCH_PX, 3):
+            raise ValueError(f"{f}: patch is {shape}, not (N, {PATCH_PX}, {PATCH_PX}, 3)")
+
+
 def load_relief_data(files) -> dict:
     """Inputs, targets and a validation flag from `lander relief-dataset` files (plain
     arrays: loaded without pickle)."""
@@ -76,27 +95,25 @@ def make_relief_net(torch, width: int = 16):
     return ReliefNet()
 
 
-class _Exported:
-    """The network with the sigmoid on its first output, for export."""
+def _with_sigmoid(torch, net):
+    """The network with the sigmoid on its first output: what is exported."""
 
-    def __new__(cls, torch, net):
-        class Wrapped(torch.nn.Module):
-            def __init__(self):
-                super().__init__()
-                self.net = net
+    class Exported(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = net
 
-            def forward(self, x):
-                o = self.net(x)
-                return torch.sigmoid(o[:, 0]), o[:, 1]
+        def forward(self, x):
+            o = self.net(x)
+            return torch.sigmoid(o[:, 0]), o[:, 1]
 
-        return Wrapped()
+    return Exported()
 
 
 def auc(score, positive) -> float:
-    """Area under the ROC curve (ties at random), positives scored high."""
-    order = np.argsort(score, kind="stable")
-    ranks = np.empty(len(order))
-    ranks[order] = np.arange(len(order))
+    """Area under the ROC curve, positives scored high (tied scores share their mean rank)."""
+    _, tie, counts = np.unique(np.asarray(score), return_inverse=True, return_counts=True)
+    ranks = (np.cumsum(counts) - (counts + 1) / 2)[tie.reshape(-1)]  # 0-based mid-ranks
     p = np.asarray(positive) > 0.5
     if p.all() or not p.any():
         return float("nan")
@@ -229,7 +246,7 @@ def export_relief(torch, net, path) -> float:
     from hda.network import make_session
 
     net.eval()
-    wrapped = _Exported(torch, net).eval()
+    wrapped = _with_sigmoid(torch, net).eval()
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     x = torch.randn(4, 1, PATCH_PX, PATCH_PX) * 0.2

@@ -39,15 +39,16 @@ def cmd_train_relief(args) -> int:
     if out.suffix != ".onnx":
         raise InputError("--out", args.out, "must name an .onnx file")
     check_out_dir(out.parent)
-    from hda.train.relief import train_relief
+    from hda.train.relief import check_relief_data, train_relief
 
     try:
-        card = train_relief(
-            args.data, out, epochs=args.epochs, threads=args.threads, seed=args.seed,
-            resume=args.resume, log=lambda s: print(s, flush=True),
-        )  # fmt: skip
-    except (KeyError, ValueError) as e:  # a file that is not a relief dataset
-        raise InputError("--data", " ".join(args.data), f"not a relief dataset ({e})") from None
+        check_relief_data(args.data)
+    except ValueError as e:
+        raise InputError("--data", "", f"not a relief dataset: {e}") from None
+    card = train_relief(
+        args.data, out, epochs=args.epochs, threads=args.threads, seed=args.seed,
+        resume=args.resume, log=lambda s: print(s, flush=True),
+    )  # fmt: skip
     print(f"wrote {out} (validation AUC {card['validation'].get('auc_unsafe', float('nan')):.3f})")
     return EXIT_OK
 

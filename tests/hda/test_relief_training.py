@@ -68,3 +68,13 @@ def test_an_interrupted_training_resumes_where_it_stopped(tmp_path):
     for a, b in zip(resumed["history"], whole["history"], strict=True):
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5)
         assert a["auc_unsafe"] == pytest.approx(b["auc_unsafe"], abs=1e-6)
+
+
+def test_auc_is_the_share_of_positive_negative_pairs_ordered_ties_half():
+    rng = np.random.default_rng(2)
+    score = rng.integers(0, 5, 200).astype(float)  # many ties
+    positive = rng.random(200) < 0.3
+    sp, sn = score[positive][:, None], score[~positive][None, :]
+    pairs = ((sp > sn) + 0.5 * (sp == sn)).mean()  # the definition, pair by pair
+    assert auc(score, positive) == pytest.approx(pairs, abs=1e-12)
+    assert auc([1.0, 1.0], [True, False]) == 0.5
