@@ -10,23 +10,25 @@ from sim.errors import InputError
 
 
 def cmd_relief_dataset(args) -> int:
-    """`lander relief-dataset SCENARIO -n N --out DIR`: patches with their truth."""
+    """`lander relief-dataset SCENARIO -n N --out DIR`: patches with their truth; the runs
+    already in DIR/runs (an interrupted command's) are kept, not rendered again."""
     from sim.scenario import load_scenario
 
     load_scenario(args.scenario)  # bad input before any heavy import
     out_dir = check_out_dir(args.out)
     from sim.relief_data import relief_dataset
 
-    out = out_dir / "patches.npz"
     counts = relief_dataset(
         args.scenario,
         args.n,
-        out,
+        out_dir,
         args.campaign_seed,
         args.first,
         log=lambda s: print(s, flush=True),
     )
-    print(f"wrote {out}: {counts['patches']} patches, {counts['safe']} truly safe")
+    print(
+        f"wrote {out_dir / 'patches.npz'}: {counts['patches']} patches, {counts['safe']} truly safe"
+    )
     return EXIT_OK
 
 
@@ -60,7 +62,9 @@ def add_parsers(sub) -> None:
     )
     s.add_argument("scenario", help="scenario file (its campaign runs are rendered)")
     s.add_argument("-n", type=int_at_least(1), required=True, help="number of runs")
-    s.add_argument("--out", required=True, help="output folder (writes patches.npz)")
+    s.add_argument(
+        "--out", required=True, help="output folder: patches.npz, and runs/ (rerun to go on)"
+    )
     s.add_argument("--campaign-seed", type=int, default=7, help="campaign seed of the runs")
     s.add_argument("--first", type=int_at_least(0), default=0, help="first run index")
     s.set_defaults(func=cmd_relief_dataset)
