@@ -260,7 +260,7 @@ def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
     )
     outcomes = ["landed" if s["success"] else s["failure_modes"] for _, s in median.values()]
     print(f"  outcomes: {outcomes[0]}, {outcomes[1]}")
-    walls = _command_walls(scenario or DEFAULT_SCENARIO, n)
+    walls, cpus = _command_times(scenario or DEFAULT_SCENARIO, n)
     med = statistics.median(walls)
     print(
         f"  `lander run` as a command (a fresh process: start-up, imports and writing "
@@ -269,11 +269,18 @@ def bench_loop(scenario: str | None = None, repeats: int | None = None) -> int:
         + ", ".join(f"{w:.2f}" for w in walls)
         + " s"
     )
+    # The same work costs more CPU seconds when the machine runs slower (a shared host):
+    # this says which hour a reading came from (README, Benchmarks).
+    print(
+        f"  its CPU time (user + system, both cores): median {statistics.median(cpus):.2f} s,"
+        " in order " + ", ".join(f"{c:.2f}" for c in cpus) + " s"
+    )
     return 0
 
 
-def _command_walls(scenario: str, n: int) -> list[float]:
-    """Wall times of ``lander run SCENARIO`` in n fresh processes (what a user waits).
+def _command_times(scenario: str, n: int) -> tuple[list[float], list[float]]:
+    """Wall and CPU times of ``lander run SCENARIO`` in n fresh processes (what a user
+    waits, and what the processes ran on the cores).
 
     One untimed run first, so that Python's byte-code cache is warm as it is on a user's
     machine after the first command. The cache goes to a temporary folder
@@ -281,20 +288,26 @@ def _command_walls(scenario: str, n: int) -> list[float]:
     where ``PYTHONDONTWRITEBYTECODE`` is set (as in the project's sandbox, where every
     command would otherwise compile the testbed's modules again, 0.1 s or more)."""
     import os
+    import resource
     import subprocess
     import sys
 
-    walls = []
+    def cpu_s() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)  # of the children waited for
+        return r.ru_utime + r.ru_stime
+
+    walls, cpus = [], []
     with tempfile.TemporaryDirectory() as tmp:
         env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPYCACHEPREFIX"] = f"{tmp}/pycache"
         for i in range(n + 1):
             cmd = [sys.executable, "-m", "sim.cli", "run", scenario, "--out", f"{tmp}/{i}"]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_s()
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
             if i:  # the first run warms the cache
                 walls.append(time.perf_counter() - t0)
-    return walls
+                cpus.append(cpu_s() - c0)
+    return walls, cpus
 
 
 def bench_mc(scenario: str | None = None, repeats: int | None = None) -> int:

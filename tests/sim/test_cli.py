@@ -189,9 +189,30 @@ def test_the_loop_bench_times_the_command_after_a_warm_up_with_a_byte_code_cache
         calls.append((cmd, kw["env"]))
 
     monkeypatch.setattr(subprocess, "run", run)
-    walls = bench._command_walls("scenarios/benign.yaml", 3)
-    assert len(walls) == 3 and len(calls) == 4
+    walls, cpus = bench._command_times("scenarios/benign.yaml", 3)
+    assert len(walls) == len(cpus) == 3 and len(calls) == 4
     prefixes = {env["PYTHONPYCACHEPREFIX"] for _, env in calls}
     assert len(prefixes) == 1 and not os.path.exists(prefixes.pop())  # removed after
     assert all("PYTHONDONTWRITEBYTECODE" not in env for _, env in calls)
     assert [cmd[3:5] for cmd, _ in calls] == [["run", "scenarios/benign.yaml"]] * 4
+
+
+def test_the_loop_bench_reads_each_commands_cpu_time(monkeypatch):
+    """The CPU seconds `lander bench loop` prints beside each command's wall time are the
+    child's own: here each child spins 0.3 s of CPU and sleeps 0.3 s."""
+    import subprocess
+
+    from sim import bench
+
+    real_run = subprocess.run
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n"
+    burn += "time.sleep(0.3)"
+
+    def run(cmd, **kw):
+        return real_run([sys.executable, "-c", burn], check=True)
+
+    monkeypatch.setattr(subprocess, "run", run)
+    walls, cpus = bench._command_times("scenarios/benign.yaml", 2)
+    assert all(c >= 0.29 for c in cpus), cpus  # the spin, and not the parent's
+    # One thread: the wall time holds the CPU time and the sleep.
+    assert all(w >= c + 0.29 for w, c in zip(walls, cpus, strict=True)), (walls, cpus)
