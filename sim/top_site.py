@@ -177,22 +177,30 @@ def loop_figures(model, n_seeds: int, scenarios=TOP_SITE_SCENARIOS, overrides=()
     }
 
 
-def study(runs, *variants, log=None, save=None) -> dict:
+def study(runs, *variants, log=None, save=None, done=None) -> dict:
     """`judge_top_sites` over ``runs``, with the totals (`study_totals`).
 
     Returns {"runs": [{"run": label, "terrain_seed", <variant>: judge row}, ...],
     "totals": ..., "complete": True}; ``log`` (if given) gets a line per run; ``save``
     (if given) gets the result so far after every run, with "complete": False until the
-    last, so an interrupted study keeps the runs it has judged.
+    last, so an interrupted study keeps the runs it has judged; ``done`` (run label ->
+    row of an earlier study of the same runs and variants) gives the rows kept instead of
+    judged again, where the terrain seed and every variant match.
     """
     names = [v if isinstance(v, str) else v[0] for v in variants]
     rows = []
     for run in runs:
-        judged = judge_top_sites(run, *variants)
+        row = (done or {}).get(run.label)
+        kept = (
+            row is not None
+            and row.get("terrain_seed") == run.terrain_seed
+            and all(isinstance(row.get(n), dict) for n in names)
+        )
+        judged = {n: row[n] for n in names} if kept else judge_top_sites(run, *variants)
         rows.append({"run": run.label, "terrain_seed": run.terrain_seed, **judged})
         if log:
             marks = ", ".join(f"{k} {_verdict(v)}" for k, v in judged.items())
-            log(f"{run.label}: top site {marks}")
+            log(f"{run.label}: top site {marks}" + (" (kept from sites.json)" if kept else ""))
         if save:
             save({"runs": rows, "totals": study_totals(rows, names), "complete": False})
     return {"runs": rows, "totals": study_totals(rows, names), "complete": True}

@@ -4,6 +4,7 @@ the same frames (`sim.top_site`)."""
 from __future__ import annotations
 
 import argparse
+import json
 
 from sim.cli.common import EXIT_OK, add_scenario_args, check_out_dir, int_at_least
 from sim.errors import InputError
@@ -133,12 +134,14 @@ def cmd_sites(args) -> int:
         runs = campaign_runs(spec, args.runs, args.seed)
     how = {
         "scenario": args.scenario,
+        "scenario_sha256": spec.sha256(),
         "overrides": args.overrides,
         "runs": args.runs,
         "seed": args.seed,
         "nominal": args.nominal,
     }
     described = {name: {k: repr(v) for k, v in ch.items()} for name, ch in variants}
+    done = _earlier_rows(out_dir / "sites.json", how, described) if out_dir else {}
 
     def save(result):  # after every run: an interrupted study keeps what it has judged
         atomic_write_json(out_dir / "sites.json", {**result, "how": how, "variants": described})
@@ -146,9 +149,53 @@ def cmd_sites(args) -> int:
     def log(line):
         print(line, flush=True)
 
-    result = study(runs, *variants, log=log, save=save if out_dir is not None else None)
+    result = study(runs, *variants, log=log, save=save if out_dir is not None else None, done=done)
     print(totals_table(result["totals"]))
     if out_dir is not None:
         save(result)
         print(f"wrote {out_dir / 'sites.json'}")
     return EXIT_OK
+
+
+def _earlier_rows(path, how: dict, described: dict) -> dict[str, dict]:
+    """The judged runs of an earlier study in ``path`` of the same runs and variants (one
+    interrupted, or one with fewer runs), by run label: kept, not judged again.
+
+    Raises:
+        InputError: ``path`` holds something else, or a study of other runs or variants.
+    """
+    if not path.exists():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(str(path), "", f"not a sites.json of `lander sites`: {e}") from None
+    if not isinstance(old, dict) or not isinstance(old.get("runs"), list):
+        raise InputError(str(path), "", "not a sites.json of `lander sites`")
+    old_how = old.get("how") if isinstance(old.get("how"), dict) else {}
+    for key in ("scenario_sha256", "overrides", "seed", "nominal"):  # the runs' count may grow
+        if old_how.get(key) != how[key]:
+            got, want = (
+                (str(old_how.get(key))[:12], how[key][:12])
+                if key == "scenario_sha256"
+                else (repr(old_how.get(key)), repr(how[key]))
+            )
+            raise InputError(
+                str(path), f"how.{key}", f"this folder holds a study with {key} {got}, not "
+                f"{want}; use another --out folder",
+            )  # fmt: skip
+    if isinstance(old_how.get("runs"), int) and old_how["runs"] > how["runs"]:
+        raise InputError(
+            str(path), "how.runs", f"this folder holds a study of {old_how['runs']} runs, "
+            f"which -n {how['runs']} would cut; give -n {old_how['runs']} or more, or use "
+            "another --out folder",
+        )  # fmt: skip
+    if old.get("variants") != described:
+        raise InputError(
+            str(path), "variants", f"this folder holds a study of the variants "
+            f"{sorted(old.get('variants') or {})} with other settings or names; use another "
+            "--out folder",
+        )  # fmt: skip
+    return {
+        r["run"]: r for r in old["runs"] if isinstance(r, dict) and isinstance(r.get("run"), str)
+    }

@@ -113,6 +113,50 @@ def test_an_interrupted_study_keeps_the_runs_it_has_judged(tmp_path, monkeypatch
     assert saved["totals"][0]["n"] == 1 and saved["how"]["runs"] == 3
     assert [p.name for p in out.iterdir()] == ["sites.json"]  # no temporary file left
 
+    # The same command again goes on: run 0 kept as judged, runs 1 and 2 judged now.
+    calls.clear()
+
+    def judge_and_count(run, *variants):
+        calls.append(run.label)
+        return judge(run, *variants)
+
+    monkeypatch.setattr(top_site, "judge_top_sites", judge_and_count)
+    capsys.readouterr()
+    assert main(argv + ["--out", str(out)]) == 0
+    assert calls == ["run 1", "run 2"] and "run 0: top site" in capsys.readouterr().out
+    resumed = json.loads((out / "sites.json").read_text())
+    assert resumed["complete"]
+    assert [r["run"] for r in resumed["runs"]] == ["run 0", "run 1", "run 2"]
+    assert resumed["runs"][0] == saved["runs"][0]
+    assert resumed["totals"][0]["n"] == 3
+    assert resumed["totals"][0]["truly_safe"] == sum(
+        r["hda"]["truly_safe"] for r in resumed["runs"]
+    )
+
+
+def test_lander_sites_refuses_a_folder_of_another_study_in_one_line(tmp_path, capsys):
+    out = tmp_path / "study"
+    out.mkdir()
+    base = ["sites", "scenarios/hazardous.yaml", "-n", "2", *SMALL, "--no-perfect-perception"]
+    spec = load_scenario("scenarios/hazardous.yaml", SMALL[1::2])
+    how = {"scenario": "scenarios/hazardous.yaml", "scenario_sha256": spec.sha256(),
+           "overrides": SMALL[1::2], "runs": 2, "seed": 0, "nominal": False}  # fmt: skip
+    earlier = {"runs": [], "how": how, "variants": {"hda": {}}, "complete": False}
+    for extra, text, words in [
+        (["--seed", "1"], None, ["how.seed", "0", "1"]),
+        (["--variant", "w:vfde_m=12"], None, ["variants", "hda"]),
+        (["-n", "1"], None, ["how.runs", "2 runs"]),
+        ([], {**earlier, "how": {**how, "scenario_sha256": "0" * 64}}, ["scenario_sha256"]),
+        ([], "{not json", ["not a sites.json"]),
+    ]:
+        text = text if isinstance(text, str) else json.dumps(text or earlier)
+        (out / "sites.json").write_text(text)
+        assert main([*base, *extra, "--out", str(out)]) == 2, extra  # a later -n wins
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "sites.json" in err, err
+        assert all(w in err for w in words), (words, err)
+        assert (out / "sites.json").read_text() == text  # left as it was
+
 
 def test_lander_sites_refuses_a_bad_variant_in_one_line_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "study"
