@@ -194,7 +194,7 @@ def study(runs, *variants, log=None, save=None, done=None) -> dict:
         kept = (
             row is not None
             and row.get("terrain_seed") == run.terrain_seed
-            and all(isinstance(row.get(n), dict) for n in names)
+            and all(isinstance(row.get(n), dict) and _ROW_KEYS <= row[n].keys() for n in names)
         )
         judged = {n: row[n] for n in names} if kept else judge_top_sites(run, *variants)
         rows.append({"run": run.label, "terrain_seed": run.terrain_seed, **judged})
@@ -204,6 +204,13 @@ def study(runs, *variants, log=None, save=None, done=None) -> dict:
         if save:
             save({"runs": rows, "totals": study_totals(rows, names), "complete": False})
     return {"runs": rows, "totals": study_totals(rows, names), "complete": True}
+
+
+# What `judge_top_sites` gives per variant: a kept row of an earlier study must hold it all.
+_ROW_KEYS = frozenset(
+    ("truly_safe", "site_m", "true_m", "second_look", "reason", "truth", "ranked_m",
+     "first_safe_rank")
+)  # fmt: skip
 
 
 def _verdict(row: dict) -> str:

@@ -128,6 +128,8 @@ def test_an_interrupted_study_keeps_the_runs_it_has_judged(tmp_path, monkeypatch
     assert resumed["complete"]
     assert [r["run"] for r in resumed["runs"]] == ["run 0", "run 1", "run 2"]
     assert resumed["runs"][0] == saved["runs"][0]
+    # A row is kept only whole: with every key the judge gives (else it is judged again).
+    assert set(saved["runs"][0]["hda"]) == top_site._ROW_KEYS
     assert resumed["totals"][0]["n"] == 3
     assert resumed["totals"][0]["truly_safe"] == sum(
         r["hda"]["truly_safe"] for r in resumed["runs"]
