@@ -89,12 +89,16 @@ def test_an_interrupted_command_goes_on_from_its_finished_runs_to_the_same_file(
 ):
     real = sim.relief_data._run_patches
     calls = []
+    run3 = _load(out_dir / "runs" / "run-00003.npz")
 
     def interrupted_after_one(run, rng):
         calls.append(run.run_index)
         if len(calls) > 1:
             raise KeyboardInterrupt  # Ctrl-C while run 4 renders
-        return real(run, rng)
+        # Run 3 as the uninterrupted command rendered it (the fixture's): its patches, and
+        # the generator where its draws left it (saves rendering it again here).
+        rng.bit_generator.state = json.loads(str(run3["rng_state"]))
+        return {k: v for k, v in run3.items() if k != "rng_state"}
 
     monkeypatch.setattr(sim.relief_data, "_run_patches", interrupted_after_one)
     out = tmp_path / "out"

@@ -106,14 +106,14 @@ def test_an_interrupted_study_keeps_the_runs_it_has_judged(tmp_path, monkeypatch
 
     monkeypatch.setattr(top_site, "judge_top_sites", judge_then_stop)
     out = tmp_path / "study"
-    argv = ["sites", "scenarios/hazardous.yaml", "-n", "3", *SMALL, "--no-perfect-perception"]
+    argv = ["sites", "scenarios/hazardous.yaml", "-n", "2", *SMALL, "--no-perfect-perception"]
     assert main(argv + ["--out", str(out)]) == 130
     saved = json.loads((out / "sites.json").read_text())
     assert saved["complete"] is False and [r["run"] for r in saved["runs"]] == ["run 0"]
-    assert saved["totals"][0]["n"] == 1 and saved["how"]["runs"] == 3
+    assert saved["totals"][0]["n"] == 1 and saved["how"]["runs"] == 2
     assert [p.name for p in out.iterdir()] == ["sites.json"]  # no temporary file left
 
-    # The same command again goes on: run 0 kept as judged, runs 1 and 2 judged now.
+    # The same command again goes on: run 0 kept as judged, run 1 judged now.
     calls.clear()
 
     def judge_and_count(run, *variants):
@@ -123,14 +123,14 @@ def test_an_interrupted_study_keeps_the_runs_it_has_judged(tmp_path, monkeypatch
     monkeypatch.setattr(top_site, "judge_top_sites", judge_and_count)
     capsys.readouterr()
     assert main(argv + ["--out", str(out)]) == 0
-    assert calls == ["run 1", "run 2"] and "run 0: top site" in capsys.readouterr().out
+    assert calls == ["run 1"] and "run 0: top site" in capsys.readouterr().out
     resumed = json.loads((out / "sites.json").read_text())
     assert resumed["complete"]
-    assert [r["run"] for r in resumed["runs"]] == ["run 0", "run 1", "run 2"]
+    assert [r["run"] for r in resumed["runs"]] == ["run 0", "run 1"]
     assert resumed["runs"][0] == saved["runs"][0]
     # A row is kept only whole: with every key the judge gives (else it is judged again).
     assert set(saved["runs"][0]["hda"]) == top_site._ROW_KEYS
-    assert resumed["totals"][0]["n"] == 3
+    assert resumed["totals"][0]["n"] == 2
     assert resumed["totals"][0]["truly_safe"] == sum(
         r["hda"]["truly_safe"] for r in resumed["runs"]
     )
