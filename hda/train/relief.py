@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,7 @@ def check_relief_data(files) -> None:
             with np.load(f, allow_pickle=False) as d:
                 missing = [k for k in RELIEF_DATA_KEYS if k not in d.files]
                 shape = d["patch"].shape if "patch" in d.files else None
-        except (OSError, ValueError, EOFError) as e:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
             raise ValueError(f"{f}: not an npz of plain arrays ({e})") from None
         if missing:
             raise ValueError(f"{f}: no {', '.join(missing)}")

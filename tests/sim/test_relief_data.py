@@ -81,6 +81,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     np.savez(bad, something=np.zeros(3))
     assert main(["train-relief", "--data", str(bad), "--out", str(tmp_path / "m.onnx")]) == 2
     assert "not a relief dataset" in capsys.readouterr().err
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(b"PK\x03\x04" + bytes(40))  # a zip cut short
+    assert main(["train-relief", "--data", str(cut), "--out", str(tmp_path / "m.onnx")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a relief dataset" in err
     assert not (tmp_path / "m.onnx").exists()
 
 
