@@ -105,6 +105,9 @@ class HdaConfig:
             float at 0.75 to 0.8 of the time, hda/models/MODEL_CARD_int8.md) or 'float'
             (hda/models/hazard_mnv2.onnx). It picks the packaged model: with network_model
             set, that file runs at its own precision (its metadata) and this is not used.
+        network_flips: test-time flips: 1 (the frame as it is), 2 (and its left-right
+            mirror) or 4 (and its two other mirrors); the network's logits of the views,
+            flipped back, are averaged (that many network runs per frame).
     """
 
     detector: str = "labels"
@@ -141,6 +144,7 @@ class HdaConfig:
     network_safe_bias: float | None = None
     network_full_resolution: bool = False
     network_precision: str = "int8"
+    network_flips: int = 1
     second_looks: tuple[str, ...] = ("shadow_verified", "least_bad")
     shadow_min_points: int = 4
     shadow_max_unverified: float = 0.05

@@ -126,6 +126,7 @@ class ConfiguredNetworkDetector(NetworkDetector):
             safe_logit_bias=config.network_safe_bias,
             full_resolution=config.network_full_resolution,
             precision=None if config.network_model else config.network_precision,
+            flips=config.network_flips,
         )
 
 

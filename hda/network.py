@@ -39,6 +39,9 @@ INT8_MODEL = DEFAULT_MODEL.with_name("hazard_mnv2_int8.onnx")
 PACKAGED_MODELS = {"float": DEFAULT_MODEL, "int8": INT8_MODEL}
 PRECISIONS = tuple(PACKAGED_MODELS)
 CLASS_NAMES = tuple(L.NAMES[i] for i in range(len(L.NAMES)))
+# Test-time flips (cv2.flip codes; None: the frame as it is): 1 view, 2 (and the mirror
+# left-right), 4 (and the two other mirrors).
+FLIP_SETS = {1: (None,), 2: (None, 1), 4: (None, 1, 0, -1)}
 TRAIN_HINT = "lander train --data DIR --out {path}"
 
 
@@ -196,7 +199,10 @@ class NetworkDetector:
         full_resolution: bool = False,
         safe_logit_bias: float | None = None,
         precision: str | None = None,
+        flips: int = 1,
     ):
+        if flips not in FLIP_SETS:
+            raise ValueError(f"flips must be one of {sorted(FLIP_SETS)}, not {flips}")
         path = Path(model_path) if model_path else packaged_model(precision or "float")
         self.path = path
         if not path.is_file():
@@ -242,6 +248,7 @@ class NetworkDetector:
         )
         self.hazard_dilate_px = checked["hazard_dilate_px"]
         self.multiple = checked["input_multiple"]
+        self.flips = FLIP_SETS[flips]
         self.last_timings_s: dict = {}
 
     # ---------------------------------------------------------------- processing
@@ -294,8 +301,12 @@ class NetworkDetector:
 
         in_size: (w, h) of the resized image; padded_size: (w, h) of the padded input.
         """
-        iw, ih = in_size
-        up = self.upsample(logits, in_size, padded_size)
+        return self.classify(self.upsample(logits, in_size, padded_size), out_size)
+
+    def classify(self, up: np.ndarray, out_size) -> np.ndarray:
+        """Class map at out_size (w, h) of (h, w, C) upsampled logits (the safe bias, the
+        hazard dilation, then nearest to out_size)."""
+        ih, iw = up.shape[:2]
         if self.safe_logit_bias:
             up[..., L.SAFE] -= self.safe_logit_bias
         cls = np.argmax(up, axis=2).astype(np.uint8)
@@ -321,11 +332,25 @@ class NetworkDetector:
         image = np.ascontiguousarray(frame.image)
         h, w = image.shape[:2]
         t0 = time.perf_counter()
-        x, in_size = self.preprocess(image)
-        t1 = time.perf_counter()
-        out = self.session.run([self.output_name], {self.input_name: x})[0][0]
-        t2 = time.perf_counter()
-        cls = self.postprocess(out, in_size, (w, h), (x.shape[3], x.shape[2]))
+        if self.flips == (None,):
+            x, in_size = self.preprocess(image)
+            t1 = time.perf_counter()
+            out = self.session.run([self.output_name], {self.input_name: x})[0][0]
+            t2 = time.perf_counter()
+            cls = self.postprocess(out, in_size, (w, h), (x.shape[3], x.shape[2]))
+        else:
+            t1 = t0
+            up = None
+            for code in self.flips:
+                # Each flip is a view the network was trained on (flips in the training's
+                # augmentation); the mean of the views' logits, flipped back, is classified.
+                x, in_size = self.preprocess(image if code is None else cv2.flip(image, code))
+                out = self.session.run([self.output_name], {self.input_name: x})[0][0]
+                u = self.upsample(out, in_size, (x.shape[3], x.shape[2]))
+                u = u if code is None else cv2.flip(u, code)
+                up = u if up is None else up + u
+            t2 = time.perf_counter()
+            cls = self.classify(up / len(self.flips), (w, h))
         t3 = time.perf_counter()
         self.last_timings_s = {"pre": t1 - t0, "net": t2 - t1, "post": t3 - t2, "total": t3 - t0}
         return cls

@@ -196,6 +196,13 @@ class HdaSpec(StrictSpec):
         "'float': hda/models/hazard_mnv2.onnx. It picks the packaged model: with model_path "
         "set, that file runs at its own precision (its metadata) and this key is not used.",
     )
+    network_flips: Literal[1, 2, 4] = Field(
+        HdaConfig.network_flips,
+        title="Network test-time flips",
+        description="Views of the frame the network runs on: 1 (the frame), 2 (and its "
+        "left-right mirror) or 4 (and its two other mirrors); their logits, flipped back, "
+        "are averaged. Each view is a network run.",
+    )
     second_looks: list[Literal["shadow_verified", "least_bad"]] = Field(
         list(HdaConfig.second_looks),
         title="Second looks",

@@ -33,6 +33,25 @@ def test_shipped_model_runs_at_1024x768(detector):
     assert detector.metadata["classes"] == "safe,rock,crater,shadow,slope"
 
 
+def test_flip_averaging_is_mirror_symmetric_on_a_mirror_symmetric_frame(detector):
+    # A frame equal to its left-right mirror, with structure the network calls hazard; at
+    # the network's input size, so that no resize breaks the symmetry.
+    rng = np.random.default_rng(3)
+    half = cv2.GaussianBlur(rng.integers(0, 255, (768, 512, 3), dtype=np.uint8), (0, 0), 6)
+    half[200:290, 120:240] = 20  # a dark patch
+    img = np.ascontiguousarray(np.concatenate([half, cv2.flip(half, 1)], axis=1))
+    one = detector.detect(_frame(img))
+    # One view: the network is not exactly mirror-equivariant (its stride-2 sampling).
+    assert not np.array_equal(one, cv2.flip(one, 1))
+    # The mean of the view and its mirror's flipped-back logits is, exactly.
+    two = NetworkDetector(intra_op_threads=1, flips=2).detect(_frame(img))
+    assert np.array_equal(two, cv2.flip(two, 1))
+    assert (two != L.SAFE).sum() > 100 and not np.array_equal(two, one)
+    assert np.array_equal(NetworkDetector(intra_op_threads=1, flips=1).detect(_frame(img)), one)
+    with pytest.raises(ValueError, match="flips"):
+        NetworkDetector(intra_op_threads=1, flips=3)
+
+
 def test_boxes_from_class_map():
     from hda.network import class_boxes
 
@@ -376,11 +395,13 @@ def test_scenario_network_options_reach_the_detector():
             "hda.detector=network",
             "hda.network_safe_bias=-1.5",
             "hda.network_full_resolution=true",
+            "hda.network_flips=4",
         ],
     )
     det = HdaSelector(spec).pipeline.detector
     assert isinstance(det, NetworkDetector)
     assert det.safe_logit_bias == -1.5 and det.full_resolution
+    assert det.flips == (None, 1, 0, -1)
     # Unset, the model's calibrated operating point and the 1024 px input policy hold.
     det = HdaSelector(load_scenario("scenarios/hazardous.yaml", ["hda.detector=network"]))
     det = det.pipeline.detector
