@@ -339,18 +339,22 @@ class NetworkDetector:
             t2 = time.perf_counter()
             cls = self.postprocess(out, in_size, (w, h), (x.shape[3], x.shape[2]))
         else:
-            t1 = t0
-            up = None
+            # Each flip is a view the network was trained on (flips in the training's
+            # augmentation); the mean of the views' logits, flipped back, is classified.
+            # One view at a time: a batch of four ran slower on 2 cores (2026-12-25).
+            up, pre_s, net_s = None, 0.0, 0.0
             for code in self.flips:
-                # Each flip is a view the network was trained on (flips in the training's
-                # augmentation); the mean of the views' logits, flipped back, is classified.
+                ta = time.perf_counter()
                 x, in_size = self.preprocess(image if code is None else cv2.flip(image, code))
+                tb = time.perf_counter()
                 out = self.session.run([self.output_name], {self.input_name: x})[0][0]
+                net_s += time.perf_counter() - tb
+                pre_s += tb - ta
                 u = self.upsample(out, in_size, (x.shape[3], x.shape[2]))
                 u = u if code is None else cv2.flip(u, code)
                 up = u if up is None else up + u
-            t2 = time.perf_counter()
             cls = self.classify(up / len(self.flips), (w, h))
+            t1, t2 = t0 + pre_s, t0 + pre_s + net_s  # "post": the upsampling and the flips back
         t3 = time.perf_counter()
         self.last_timings_s = {"pre": t1 - t0, "net": t2 - t1, "post": t3 - t2, "total": t3 - t0}
         return cls
