@@ -296,13 +296,6 @@ class NetworkDetector:
             interpolation=cv2.INTER_LINEAR,
         )[:ih, :iw]
 
-    def postprocess(self, logits: np.ndarray, in_size, out_size, padded_size) -> np.ndarray:
-        """Class map at out_size (w, h) of (C, h', w') logits.
-
-        in_size: (w, h) of the resized image; padded_size: (w, h) of the padded input.
-        """
-        return self.classify(self.upsample(logits, in_size, padded_size), out_size)
-
     def classify(self, up: np.ndarray, out_size) -> np.ndarray:
         """Class map at out_size (w, h) of (h, w, C) upsampled logits (the safe bias, the
         hazard dilation, then nearest to out_size)."""
@@ -332,29 +325,22 @@ class NetworkDetector:
         image = np.ascontiguousarray(frame.image)
         h, w = image.shape[:2]
         t0 = time.perf_counter()
-        if self.flips == (None,):
-            x, in_size = self.preprocess(image)
-            t1 = time.perf_counter()
+        # With flips, each is a view the network was trained on (flips are in the
+        # training's augmentation); the mean of the views' logits, flipped back, is
+        # classified. One view at a time: a batch of four ran slower on 2 cores (2026-12-25).
+        up, pre_s, net_s = None, 0.0, 0.0
+        for code in self.flips:
+            ta = time.perf_counter()
+            x, in_size = self.preprocess(image if code is None else cv2.flip(image, code))
+            tb = time.perf_counter()
             out = self.session.run([self.output_name], {self.input_name: x})[0][0]
-            t2 = time.perf_counter()
-            cls = self.postprocess(out, in_size, (w, h), (x.shape[3], x.shape[2]))
-        else:
-            # Each flip is a view the network was trained on (flips in the training's
-            # augmentation); the mean of the views' logits, flipped back, is classified.
-            # One view at a time: a batch of four ran slower on 2 cores (2026-12-25).
-            up, pre_s, net_s = None, 0.0, 0.0
-            for code in self.flips:
-                ta = time.perf_counter()
-                x, in_size = self.preprocess(image if code is None else cv2.flip(image, code))
-                tb = time.perf_counter()
-                out = self.session.run([self.output_name], {self.input_name: x})[0][0]
-                net_s += time.perf_counter() - tb
-                pre_s += tb - ta
-                u = self.upsample(out, in_size, (x.shape[3], x.shape[2]))
-                u = u if code is None else cv2.flip(u, code)
-                up = u if up is None else up + u
-            cls = self.classify(up / len(self.flips), (w, h))
-            t1, t2 = t0 + pre_s, t0 + pre_s + net_s  # "post": the upsampling and the flips back
+            net_s += time.perf_counter() - tb
+            pre_s += tb - ta
+            u = self.upsample(out, in_size, (x.shape[3], x.shape[2]))
+            u = u if code is None else cv2.flip(u, code)
+            up = u if up is None else up + u
+        cls = self.classify(up if len(self.flips) == 1 else up / len(self.flips), (w, h))
+        t1, t2 = t0 + pre_s, t0 + pre_s + net_s  # "post": the upsampling, flips and classes
         t3 = time.perf_counter()
         self.last_timings_s = {"pre": t1 - t0, "net": t2 - t1, "post": t3 - t2, "total": t3 - t0}
         return cls
