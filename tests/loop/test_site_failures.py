@@ -3,7 +3,9 @@
 Every site the pipeline ranks on `hazardous.yaml` seeds 0 to 19 (`max_sites` lifted) is
 held against the footprint truth; the unsafe ones are split by what fails them, and the
 site measures the HDA has (the SfM plane residual, the shading spread) are compared on
-safe and unsafe sites. README ("Why top sites fail") quotes what this prints.
+safe and unsafe sites; then the labels' own ceiling, and the scale of the relief that
+decides a disc near the limit (the true surface low-passed). README ("Why top sites fail")
+quotes what this prints.
 """
 
 import math
@@ -132,3 +134,89 @@ def test_perfect_perception_clear_sites_are_truly_safe_nine_times_in_ten():
     assert 0.85 <= precision < 0.95  # the issue's 19 / 20 asks for more than the labels give
     assert n["n_failed_steep"] <= 0.05 * n["n_failed"]  # relief, not slope
     assert n["n_failed_bare"] >= 0.3 * n["n_failed"]  # the ground itself, not only rocks
+
+
+# The scales of ground that 3D perception from the approach might resolve (the Gaussian
+# sigma of a low-pass of the true surface); 0 is the surface itself.
+LOW_PASS_SIGMAS_M = (0.0, 0.25, 0.5, 1.0, 2.0)
+
+
+def disc_relief_after_low_pass(seed: int, n_centres: int, rng) -> dict:
+    """The 10 m disc's relief (largest vertical distance from its total-least-squares
+    plane, as the footprint truth measures it) at random centres of one `hazardous.yaml`
+    terrain that the truth labels call clear (no labelled hazard within the VFDE radius
+    plus the safety margin: the ground perfect perception offers), on the true top
+    surface and on the same surface low-passed at each of LOW_PASS_SIGMAS_M."""
+    from scipy.ndimage import gaussian_filter
+
+    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
+    terrain = build_terrain(spec.terrain, run_streams(spec.seed, 0, None).terrain)
+    grid = terrain.fine.with_z(terrain.surface_m)
+    p, radius_m = grid.posting_m, 5.0
+    k = int(np.ceil(radius_m / p))
+    di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+    inside = (di * p) ** 2 + (dj * p) ** 2 <= radius_m**2 * (1 + 1e-9)
+    di, dj = di[inside], dj[inside]
+    r_px = (HdaSelector.pipeline_config(spec).safety_margin_m + radius_m) / p
+    m = int(np.floor(r_px))
+    ci, cj = np.mgrid[-m : m + 1, -m : m + 1]
+    near_disc = ((ci**2 + cj**2) <= r_px**2).astype(np.uint8)
+    hazard = TruthLabeller.for_scenario(terrain, spec).raster != L.SAFE
+    clear = cv2.dilate(hazard.astype(np.uint8), near_disc, borderValue=1) == 0
+    surfaces = {s: gaussian_filter(grid.z_m, s / p) if s else grid.z_m for s in LOW_PASS_SIGMAS_M}
+    relief = {s: [] for s in LOW_PASS_SIGMAS_M}
+    centres = []
+    while len(centres) < n_centres:
+        i, j = (int(rng.integers(k + 2, n - k - 2)) for n in (grid.ny, grid.nx))
+        if not clear[i, j]:
+            continue
+        centres.append((i, j))
+        for s, z in surfaces.items():
+            d = np.column_stack([dj * p, di * p, z[i + di, j + dj]])
+            d -= d.mean(axis=0)
+            normal = np.linalg.eigh(d.T @ d)[1][:, 0]
+            relief[s].append(float(np.abs(d @ normal / normal[2]).max()))
+    return dict(grid=grid, terrain=terrain, centres=centres, relief=relief)
+
+
+def _auc(score: np.ndarray, positive: np.ndarray) -> float:
+    """P(a positive scores above a negative), ties half (the Mann-Whitney statistic)."""
+    pos, neg = score[positive], score[~positive]
+    return float(np.mean([(q > neg).mean() + 0.5 * (q == neg).mean() for q in pos]))
+
+
+@pytest.mark.slow
+def test_the_relief_that_fails_sites_lies_below_a_metre_of_ground():
+    """Denser or sharper 3D than SfM would not rank the failing sites out: on the ground
+    the truth labels call clear, the relief that tells a disc just over 0.3 m from one
+    just under lives at scales under half a metre. On the true surface low-passed at sigma
+    (what perfect 3D resolving the ground to about sigma would see), the disc's relief
+    separates discs near the limit (0.25 to 0.40 m of true relief, where the HDA's ranked
+    sites lie) little better than chance from half a metre up."""
+    rng = np.random.default_rng(0)
+    runs = [disc_relief_after_low_pass(seed, 1500, rng) for seed in range(8)]
+    # The relief measured here is the footprint truth's, checked on a few centres.
+    r = runs[0]
+    for i, j in r["centres"][:5]:
+        x, y = r["grid"].x_m[j], r["grid"].y_m[i]
+        truth = r["terrain"].footprint(x, y, radius_m=5.0)
+        assert math.isclose(truth.relief_m, r["relief"][0.0][r["centres"].index((i, j))],
+                            rel_tol=1e-6, abs_tol=1e-9)  # fmt: skip
+    relief = {s: np.concatenate([run["relief"][s] for run in runs]) for s in LOW_PASS_SIGMAS_M}
+    true_m = relief[0.0]
+    unsafe = true_m > 0.3
+    near = (true_m > 0.25) & (true_m < 0.40)
+    auc = {s: _auc(relief[s], unsafe) for s in LOW_PASS_SIGMAS_M}
+    auc_near = {s: _auc(relief[s][near], unsafe[near]) for s in LOW_PASS_SIGMAS_M}
+    print(
+        f"\n{len(true_m)} label-clear 10 m discs on hazardous.yaml seeds 0-7: "
+        f"{unsafe.mean():.2f} over 0.3 m of relief (median {np.median(true_m):.2f} m); "
+        f"AUC of the low-passed surface's relief, all discs / near the limit (0.25-0.40 m, "
+        f"{near.sum()} discs): "
+        + ", ".join(f"{s} m {auc[s]:.3f} / {auc_near[s]:.3f}" for s in LOW_PASS_SIGMAS_M)
+    )
+    assert auc[0.0] == 1.0 and auc_near[0.0] == 1.0  # the truth itself
+    assert 0.03 < unsafe.mean() < 0.15  # about the labels' ceiling, 0.94 safe, above
+    assert auc_near[0.25] > auc_near[0.5]  # coarser ground, less told apart
+    # Resolving the ground to half a metre already leaves the limit's discs near chance.
+    assert auc_near[0.5] < 0.65 and auc_near[1.0] < 0.6 and auc_near[2.0] < 0.6
