@@ -78,23 +78,35 @@ def test_unsafe_ranked_sites_fail_on_relief_that_shading_sees_and_sfm_does_not()
     assert median(unsafe, "shading") > median(safe, "shading")
 
 
+def hazardous_terrain(seed: int):
+    """(scenario, terrain) of `hazardous.yaml` at one seed, built as the loop builds it."""
+    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
+    return spec, build_terrain(spec.terrain, run_streams(spec.seed, 0, None).terrain)
+
+
+def label_clear_centres(spec, terrain) -> np.ndarray:
+    """(ny, nx) bool on the fine grid: no labelled hazard within the VFDE radius plus the
+    safety margin, as the strict pass's mask sees it; independent of the pipeline's mask
+    code (a disc of nodes by its own offsets)."""
+    config = HdaSelector.pipeline_config(spec)
+    r = (config.vfde_m / 2 + config.safety_margin_m) / terrain.fine.posting_m
+    k = int(np.floor(r))
+    di, dj = np.mgrid[-k : k + 1, -k : k + 1]
+    disc = ((di**2 + dj**2) <= r**2).astype(np.uint8)
+    hazard = TruthLabeller.for_scenario(terrain, spec).raster != L.SAFE
+    return cv2.dilate(hazard.astype(np.uint8), disc, borderValue=1) == 0
+
+
 def label_clear_sites_against_truth(seed: int) -> dict:
     """Perfect perception's ceiling on one `hazardous.yaml` terrain: every fine-grid node
     that the truth labels call a clear site centre (no labelled hazard within the VFDE
     radius plus the safety margin, as the strict pass's mask sees it), held against the
     safety map; the failures split into relief of the bare ground and what the small,
     unlabelled rocks add to it."""
-    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
-    terrain = build_terrain(spec.terrain, run_streams(spec.seed, 0, None).terrain)
+    spec, terrain = hazardous_terrain(seed)
     p = terrain.fine.posting_m
     config = HdaSelector.pipeline_config(spec)
-    # Independent of the pipeline's mask code: a disc of nodes by its own offsets.
-    r = (config.vfde_m / 2 + config.safety_margin_m) / p
-    k = int(np.floor(r))
-    di, dj = np.mgrid[-k : k + 1, -k : k + 1]
-    disc = ((di**2 + dj**2) <= r**2).astype(np.uint8)
-    hazard = TruthLabeller.for_scenario(terrain, spec).raster != L.SAFE
-    clear_all = cv2.dilate(hazard.astype(np.uint8), disc, borderValue=1) == 0
+    clear_all = label_clear_centres(spec, terrain)
     top = terrain.safety_map(spacing_m=p)
     # The safety map's centres are the nodes at least VFDE/2 inside the grid.
     ri = round((terrain.fine.ny - top.safe.shape[0]) / 2)
@@ -149,20 +161,14 @@ def disc_relief_after_low_pass(seed: int, n_centres: int, rng) -> dict:
     surface and on the same surface low-passed at each of LOW_PASS_SIGMAS_M."""
     from scipy.ndimage import gaussian_filter
 
-    spec = load_scenario("scenarios/hazardous.yaml", [f"seed={seed}"])
-    terrain = build_terrain(spec.terrain, run_streams(spec.seed, 0, None).terrain)
+    spec, terrain = hazardous_terrain(seed)
     grid = terrain.fine.with_z(terrain.surface_m)
-    p, radius_m = grid.posting_m, 5.0
+    p, radius_m = grid.posting_m, HdaSelector.pipeline_config(spec).vfde_m / 2
     k = int(np.ceil(radius_m / p))
     di, dj = np.mgrid[-k : k + 1, -k : k + 1]
     inside = (di * p) ** 2 + (dj * p) ** 2 <= radius_m**2 * (1 + 1e-9)
     di, dj = di[inside], dj[inside]
-    r_px = (HdaSelector.pipeline_config(spec).safety_margin_m + radius_m) / p
-    m = int(np.floor(r_px))
-    ci, cj = np.mgrid[-m : m + 1, -m : m + 1]
-    near_disc = ((ci**2 + cj**2) <= r_px**2).astype(np.uint8)
-    hazard = TruthLabeller.for_scenario(terrain, spec).raster != L.SAFE
-    clear = cv2.dilate(hazard.astype(np.uint8), near_disc, borderValue=1) == 0
+    clear = label_clear_centres(spec, terrain)
     surfaces = {s: gaussian_filter(grid.z_m, s / p) if s else grid.z_m for s in LOW_PASS_SIGMAS_M}
     relief = {s: [] for s in LOW_PASS_SIGMAS_M}
     centres = []
