@@ -108,6 +108,10 @@ class HdaConfig:
         network_flips: test-time flips: 1 (the frame as it is), 2 (and its left-right
             mirror) or 4 (and its two other mirrors); the network's logits of the views,
             flipped back, are averaged (that many network runs per frame).
+        network_long_side_px: the long side the frame is resized to for the network
+            (None: the model's own input policy, `long_side_px` in its metadata: 1024 for
+            the shipped model). Larger than the frame upsamples it, so small rocks span
+            more pixels of the network's stride (see README, "Hazard network").
     """
 
     detector: str = "labels"
@@ -145,6 +149,7 @@ class HdaConfig:
     network_full_resolution: bool = False
     network_precision: str = "int8"
     network_flips: int = 1
+    network_long_side_px: int | None = None
     second_looks: tuple[str, ...] = ("shadow_verified", "least_bad")
     shadow_min_points: int = 4
     shadow_max_unverified: float = 0.05

@@ -127,6 +127,7 @@ class ConfiguredNetworkDetector(NetworkDetector):
             full_resolution=config.network_full_resolution,
             precision=None if config.network_model else config.network_precision,
             flips=config.network_flips,
+            long_side_px=config.network_long_side_px,
         )
 
 

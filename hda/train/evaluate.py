@@ -275,14 +275,19 @@ def load_items(data_dir, split: str):
         yield img, lab, json.loads((data / "meta" / f"{i}.json").read_text())
 
 
-def evaluate(data_dir, model_path=None, split="test", classical=True, safe_bias=None) -> dict:
+def evaluate(
+    data_dir, model_path=None, split="test", classical=True, safe_bias=None, long_side_px=None
+) -> dict:
     """Network (and classical baseline) metrics on a split; adds image and seed counts.
 
-    safe_bias: an operating point other than the model's calibrated one."""
+    safe_bias: an operating point other than the model's calibrated one; long_side_px: an
+    input size other than the model's policy (the metrics stay at the images' size)."""
     from hda.detectors import ClassicalDetector
     from hda.network import NetworkDetector
 
-    dets = {"network": NetworkDetector(model_path, safe_logit_bias=safe_bias)}
+    dets = {
+        "network": NetworkDetector(model_path, long_side_px=long_side_px, safe_logit_bias=safe_bias)
+    }
     if classical:
         dets["classical"] = ClassicalDetector()
     res = evaluate_detectors(load_items(data_dir, split), dets)

@@ -107,12 +107,20 @@ def parse_class_scale(items) -> dict:
 
 class CropSampler:
     """Random crops with photometric augmentation (gain, gamma, blur, noise), flips and
-    90 deg rotations (square crops; the label rotates with the image)."""
+    90 deg rotations (square crops; the label rotates with the image).
 
-    def __init__(self, imgs, labs, crop=(256, 256), seed=0):
+    upsample: each crop is cut at 1 / upsample of its size and enlarged by that integer
+    factor as `hda.network.NetworkDetector.preprocess` enlarges a frame for a long side
+    above its own (INTER_AREA; the label by nearest): a model for frames run upsampled.
+    """
+
+    def __init__(self, imgs, labs, crop=(256, 256), seed=0, upsample: int = 1):
         self.imgs, self.labs = imgs, labs
         self.ch, self.cw = crop[1], crop[0]
         self.rng = np.random.default_rng(seed)
+        self.upsample = int(upsample)
+        if self.upsample < 1 or self.ch % self.upsample or self.cw % self.upsample:
+            raise ValueError(f"upsample {upsample} must be >= 1 and divide the crop {crop}")
 
     def add(self, imgs, labs):
         self.imgs = list(self.imgs) + list(imgs)
@@ -126,9 +134,13 @@ class CropSampler:
             k = int(r.integers(len(self.imgs)))
             img, lab = self.imgs[k], self.labs[k]
             h, w = lab.shape
-            y0, x0 = int(r.integers(h - self.ch + 1)), int(r.integers(w - self.cw + 1))
-            im = img[y0 : y0 + self.ch, x0 : x0 + self.cw].astype(np.float32) / 255.0
-            lb = lab[y0 : y0 + self.ch, x0 : x0 + self.cw]
+            f, ch, cw = self.upsample, self.ch // self.upsample, self.cw // self.upsample
+            y0, x0 = int(r.integers(h - ch + 1)), int(r.integers(w - cw + 1))
+            im, lb = img[y0 : y0 + ch, x0 : x0 + cw], lab[y0 : y0 + ch, x0 : x0 + cw]
+            if f > 1:
+                im = cv2.resize(im, (self.cw, self.ch), interpolation=cv2.INTER_AREA)
+                lb = cv2.resize(lb, (self.cw, self.ch), interpolation=cv2.INTER_NEAREST)
+            im = im.astype(np.float32) / 255.0
             if r.random() < 0.5:
                 im, lb = im[:, ::-1], lb[:, ::-1]
             if r.random() < 0.5:
@@ -374,6 +386,7 @@ def train(
     class_scale: dict | None = None,
     resume: bool = False,
     checkpoint_every_s: float = 300.0,
+    upsample: int = 1,
 ) -> dict:
     """Train, export, calibrate, evaluate; returns the training record (also in the card).
 
@@ -381,7 +394,9 @@ def train(
     BatchNorms stay frozen) to start from (fine-tuning); refresh_every: every so many
     steps, add the training images that appeared in data_dir/meta since the start (a
     dataset still being rendered); safe_w, hazard_w: the binary safe-vs-hazard term;
-    class_scale: factors on the computed class weights ({"crater": 1.5}).
+    class_scale: factors on the computed class weights ({"crater": 1.5}); upsample: the
+    model is for frames enlarged by this integer factor (`CropSampler`; its input policy,
+    `long_side_px`, is the images' long side times it).
     Every checkpoint_every_s, and when SIGINT or SIGTERM stops it, the run is saved to
     `checkpoint_path(out_path)` (weights, optimiser, step, time, sampler state); resume=True
     continues from there within the same step or time budget (TrainingInterrupted is
@@ -396,12 +411,12 @@ def train(
         raise ValueError(f"{data_dir}: no training images (splits.json 'train' is empty)")
     # The model's input policy is the size it was trained at: its long side goes into
     # the metadata (1024 for the paper's policy, 2592 for frames at the paper's camera).
-    long_side_px = _long_side_px(imgs, data_dir)
+    long_side_px = _long_side_px(imgs, data_dir) * int(upsample)
     weights = class_weights(labs, scale=class_scale)
     log(f"train images {len(imgs)}, class weights {np.round(weights, 2).tolist()}")
     known = {m["id"] for m in metas if "id" in m}
     train_ids: list = []
-    sampler = CropSampler(imgs, labs, crop, seed)
+    sampler = CropSampler(imgs, labs, crop, seed, upsample)
     model = HazardNet(N_CLASSES, width, fpn_ch)
     frozen_bn = bool(init) and str(init).endswith(".onnx")
     if frozen_bn:
@@ -440,7 +455,7 @@ def train(
             g["lr"] = lr * max(f, 0.02)
         if refresh_every and step and step % refresh_every == 0:
             ni, nl, nid = scan_new(data_dir, "train", known)
-            if ni and _long_side_px(ni, data_dir) != long_side_px:
+            if ni and _long_side_px(ni, data_dir) * int(upsample) != long_side_px:
                 raise ValueError(f"{data_dir}: new training images of another size")
             if ni:
                 sampler.add(ni, nl)
@@ -496,6 +511,7 @@ def train(
         "terrain_seeds": n_seeds,
         "train_images": len(sampler.imgs),
         "image_size_px": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
+        "upsample": int(upsample),
         "init": str(init) if init else None,
         "loss": (
             f"class-weighted cross-entropy + 0.5 soft Dice over the hazard classes + {safe_w} x "

@@ -84,6 +84,8 @@ def cmd_train(args) -> int:
         class_scale = parse_class_scale(args.class_scale)
     except ValueError as e:
         return _input_error(str(e))
+    if args.upsample < 1 or any(c % args.upsample for c in args.crop):
+        return _input_error(f"--upsample {args.upsample}: must be >= 1 and divide --crop")
     try:
         if args.evaluate:
             from hda.train.evaluate import evaluate
@@ -112,6 +114,7 @@ def cmd_train(args) -> int:
             hazard_w=args.hazard_weight,
             class_scale=class_scale,
             resume=args.resume,
+            upsample=args.upsample,
         )
     except TrainingInterrupted as e:
         print(f"lander train: {e}; continue with the same command and --resume", file=sys.stderr)
@@ -162,6 +165,13 @@ def _add_train_parser(sub) -> None:
         default=0,
         help="every N steps add training images rendered since the start (0: never)",
     )
+    ap.add_argument(
+        "--upsample",
+        type=int,
+        default=1,
+        help="train for frames enlarged by this factor (input policy: the images' long side "
+        "times it; run with hda.network_long_side_px unset, the model's metadata says it)",
+    )
     ap.add_argument("--safe-weight", type=float, default=1.0, help="binary safe-vs-hazard term")
     ap.add_argument("--hazard-weight", type=float, default=3.0, help="hazard pixels in that term")
     ap.add_argument(
@@ -193,8 +203,12 @@ def cmd_evaluate(args) -> int:
     data = Path(args.data)
     if not (data / "splits.json").is_file():
         return _input_error(_no_dataset(data))
+    if args.long_side_px is not None and not 32 <= args.long_side_px <= 8192:
+        return _input_error(f"--long-side-px {args.long_side_px}: must be 32 to 8192")
     try:
-        res = evaluate(data, args.model, args.split, not args.no_classical, args.safe_bias)
+        res = evaluate(
+            data, args.model, args.split, not args.no_classical, args.safe_bias, args.long_side_px
+        )
     except (ModelError, FileNotFoundError) as e:
         return _input_error(str(e))
     print(json.dumps(res, indent=1, default=str))
@@ -213,6 +227,13 @@ def _add_evaluate_parser(sub) -> None:
     )
     ap.add_argument("--no-classical", action="store_true", help="leave out the classical baseline")
     ap.add_argument("--safe-bias", type=float, default=None, help="override the operating point")
+    ap.add_argument(
+        "--long-side-px",
+        type=int,
+        default=None,
+        help="run the network with the frame resized to this long side (default: the model's "
+        "input policy; larger than the frame upsamples it, as hda.network_long_side_px)",
+    )
     ap.set_defaults(func=cmd_evaluate)
 
 

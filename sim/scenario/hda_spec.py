@@ -203,6 +203,15 @@ class HdaSpec(StrictSpec):
         "left-right mirror) or 4 (and its two other mirrors); their logits, flipped back, "
         "are averaged. Each view is a network run.",
     )
+    network_long_side_px: int | None = Field(
+        HdaConfig.network_long_side_px,
+        ge=256,
+        le=8192,
+        title="Network input long side",
+        description="The long side [px] the frame is resized to for the network; null = the "
+        "model's own input policy (1024 px for the shipped model). Larger than the frame "
+        "upsamples it: small rocks span more of the network's stride; slower.",
+    )
     second_looks: list[Literal["shadow_verified", "least_bad"]] = Field(
         list(HdaConfig.second_looks),
         title="Second looks",

@@ -334,6 +334,78 @@ def test_smoke_training_and_export_round_trip(tmp_path):
     assert det.metadata["long_side_px"] == "128" and det.long_side_px == 128
 
 
+def test_an_upsampling_sampler_cuts_what_the_detector_feeds_an_enlarged_frame():
+    """`--upsample 2`: each crop is the detector's preprocessing of the frame at twice its
+    long side, cut at the same place (so a model trained on it sees what it will run on)."""
+    from hda.train.train import CropSampler
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    lab = rng.integers(0, 5, (96, 128), dtype=np.uint8)
+    det = NetworkDetector(DEFAULT_MODEL, long_side_px=256, intra_op_threads=1)
+    enlarged, size = det.preprocess(img)
+    assert size == (256, 192)
+    crops = CropSampler([img], [lab], crop=(64, 64), seed=5, upsample=2)
+    # The sampler's photometric draws move the pixel values; its crop position and the
+    # flips are the same draws as a sampler with no augmentation would make, so compare
+    # the geometry on a label crop and the image's structure by correlation.
+    r = np.random.default_rng(5)
+    r.integers(1)  # the sampler's draw of the image
+    y0, x0 = int(r.integers(96 - 32 + 1)), int(r.integers(128 - 32 + 1))
+    want_lab = cv2.resize(
+        lab[y0 : y0 + 32, x0 : x0 + 32], (64, 64), interpolation=cv2.INTER_NEAREST
+    )
+    want_img = enlarged[0, :, 2 * y0 : 2 * y0 + 64, 2 * x0 : 2 * x0 + 64].mean(axis=0)
+    xs, ys = crops.sample(1)
+    flips = [lambda a: a, lambda a: a[:, ::-1], lambda a: a[::-1], lambda a: a[::-1, ::-1]]
+    rots = [np.rot90(f(want_lab), k) for f in flips for k in range(4)]
+    match = [k for k, w in enumerate(rots) if np.array_equal(w, ys[0])]
+    assert match, "the label crop is not the enlarged label at the drawn place"
+    f, k = divmod(match[0], 4)
+    got = xs[0].mean(axis=0)
+    want = np.rot90(flips[f](want_img), k)
+    # Inside the crop the enlargement is the detector's (INTER_AREA at 2x is local): only
+    # the photometric augmentation (monotone gain and gamma, blur, noise) differs.
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.corrcoef(got[inner].ravel(), want[inner].ravel())[0, 1] > 0.9
+    with pytest.raises(ValueError, match="divide the crop"):
+        CropSampler([img], [lab], crop=(64, 64), upsample=3)
+
+
+def test_a_model_trained_upsampled_has_the_enlarged_input_policy(tmp_path):
+    pytest.importorskip("torch", reason="training needs the train extra")
+    pytest.importorskip("onnx")
+    from hda.train.train import train
+
+    _tiny_dataset(tmp_path / "ds")
+    out = tmp_path / "m.onnx"
+    rec = train(
+        tmp_path / "ds",
+        out,
+        steps=2,
+        minutes=None,
+        batch=2,
+        crop=(64, 64),
+        threads=1,
+        log=lambda *a: None,
+        upsample=2,
+    )
+    assert rec["upsample"] == 2
+    det = NetworkDetector(out, intra_op_threads=1)
+    assert det.metadata["long_side_px"] == "256" and det.long_side_px == 256
+
+
+def test_train_cli_rejects_an_upsample_that_does_not_divide_the_crop(tmp_path, capsys):
+    from sim.cli import main
+
+    _tiny_dataset(tmp_path / "ds")
+    argv = ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "m.onnx")]
+    assert main(argv + ["--upsample", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --upsample 3") and "\n" not in err
+    assert not (tmp_path / "m.onnx").exists()
+
+
 def test_training_refuses_images_of_several_sizes(tmp_path):
     """One model, one input policy: a training split of two sizes is refused up front."""
     _tiny_dataset(tmp_path / "ds")
@@ -407,6 +479,27 @@ def test_scenario_network_options_reach_the_detector():
     det = det.pipeline.detector
     assert det.safe_logit_bias == float(det.metadata["safe_logit_bias"])
     assert not det.full_resolution
+    assert det.long_side_px == int(det.metadata["long_side_px"]) == 1024
+
+
+def test_an_enlarged_input_runs_the_network_on_the_upsampled_frame():
+    """`hda.network_long_side_px: 1536` on a 1024 x 768 frame: the network's input is
+    the frame at 1536 x 1152 (what `preprocess` makes), the class map is the frame's."""
+    from hda.types import Frame
+    from sim.errors import InputError
+    from sim.scenario import load_scenario
+    from sim.selectors import HdaSelector
+
+    spec = load_scenario("scenarios/hazardous.yaml", ["hda.network_long_side_px=1536"])
+    det = HdaSelector(spec).pipeline.detector
+    assert det.long_side_px == 1536
+    image = np.random.default_rng(0).integers(0, 256, (768, 1024, 3), dtype=np.uint8)
+    x, size = det.preprocess(image)
+    assert size == (1536, 1152) and x.shape == (1, 3, 1152, 1536)
+    frame = Frame(image, np.eye(3), np.eye(3), np.zeros(3))
+    assert det.detect(frame).shape == (768, 1024)
+    with pytest.raises(InputError, match="hda.network_long_side_px: Input should be greater"):
+        load_scenario("scenarios/hazardous.yaml", ["hda.network_long_side_px=100"])
 
 
 def test_evaluate_at_another_operating_point(tmp_path):
@@ -417,6 +510,22 @@ def test_evaluate_at_another_operating_point(tmp_path):
     always = evaluate(tmp_path / "ds", None, "val", classical=False, safe_bias=-100.0)
     assert never["network"]["safe_recall"] == 0.0 and never["network"]["site_precision"] is None
     assert always["network"]["safe_recall"] == 1.0
+
+
+def test_evaluate_at_another_input_size(tmp_path, capsys):
+    """`lander evaluate --long-side-px`: the network runs on the enlarged image, the
+    metrics stay at the image's size; a size out of range is a one-line input error."""
+    from hda.train.evaluate import evaluate
+    from sim.cli import main
+
+    _tiny_dataset(tmp_path / "ds")
+    base = evaluate(tmp_path / "ds", None, "val", classical=False)["network"]
+    big = evaluate(tmp_path / "ds", None, "val", classical=False, long_side_px=256)["network"]
+    assert big["iou"].keys() == base["iou"].keys() and big["iou"] != base["iou"]
+    argv = ["evaluate", "--data", str(tmp_path / "ds"), "--split", "val", "--no-classical"]
+    assert main(argv + ["--long-side-px", "16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --long-side-px 16") and "\n" not in err
 
 
 def test_calibration_curve_agrees_with_evaluate_where_ground_is_unknown(tmp_path):
