@@ -255,14 +255,22 @@ def test_class_weights_rarer_weighs_more_and_scale_multiplies():
             parse_class_scale([bad])
 
 
-def test_train_cli_rejects_a_bad_class_scale(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "bad, says",
+    [
+        (["--class-scale", "boulder=2"], "error: --class-scale 'boulder=2'"),
+        (["--upsample", "3"], "error: --upsample 3"),  # 3 does not divide the 256 px crop
+    ],
+    ids=["class_scale", "upsample"],
+)
+def test_train_cli_rejects_bad_options_in_one_line(tmp_path, capsys, bad, says):
     from sim.cli import main
 
     _tiny_dataset(tmp_path / "ds")
     argv = ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "m.onnx")]
-    assert main(argv + ["--class-scale", "boulder=2"]) == 2
+    assert main(argv + bad) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --class-scale 'boulder=2'") and "\n" not in err
+    assert err.startswith(says) and "\n" not in err
     assert not (tmp_path / "m.onnx").exists()
 
 
@@ -393,17 +401,6 @@ def test_a_model_trained_upsampled_has_the_enlarged_input_policy(tmp_path):
     assert rec["upsample"] == 2
     det = NetworkDetector(out, intra_op_threads=1)
     assert det.metadata["long_side_px"] == "256" and det.long_side_px == 256
-
-
-def test_train_cli_rejects_an_upsample_that_does_not_divide_the_crop(tmp_path, capsys):
-    from sim.cli import main
-
-    _tiny_dataset(tmp_path / "ds")
-    argv = ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "m.onnx")]
-    assert main(argv + ["--upsample", "3"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("error: --upsample 3") and "\n" not in err
-    assert not (tmp_path / "m.onnx").exists()
 
 
 def test_training_refuses_images_of_several_sizes(tmp_path):
