@@ -503,13 +503,16 @@ def _size(record: dict) -> str:
 
 
 def _policy(record: dict) -> str:
-    """The input policy in words: the model's long side is its training images'."""
-    long_side = max(record.get("image_size_px", (1024, 768)))
-    how = (
-        "resized to a 1024 px long side (the paper's policy)"
-        if long_side == 1024
-        else f"resized to a {long_side} px long side (the full frame of a {long_side} px camera)"
-    )
+    """The input policy in words: the model's long side is its training images', times
+    the training's upsampling (`lander train --upsample`)."""
+    up = int(record.get("upsample", 1))
+    long_side = max(record.get("image_size_px", (1024, 768))) * up
+    if up > 1:
+        how = f"enlarged {up} x to a {long_side} px long side"
+    elif long_side == 1024:
+        how = "resized to a 1024 px long side (the paper's policy)"
+    else:
+        how = f"resized to a {long_side} px long side (the full frame of a {long_side} px camera)"
     return f"the frame is {how}, like the\ntraining images (rendered at {_size(record)})"
 
 

@@ -401,6 +401,9 @@ def test_a_model_trained_upsampled_has_the_enlarged_input_policy(tmp_path):
     assert rec["upsample"] == 2
     det = NetworkDetector(out, intra_op_threads=1)
     assert det.metadata["long_side_px"] == "256" and det.long_side_px == 256
+    from hda.train.evaluate import _policy
+
+    assert _policy(rec).startswith("the frame is enlarged 2 x to a 256 px long side")
 
 
 def test_training_refuses_images_of_several_sizes(tmp_path):
