@@ -5,6 +5,8 @@ from dataclasses import dataclass
 # The second looks of the pipeline, in the order it tries them (see HdaConfig.second_looks).
 SECOND_LOOKS = ("shadow_verified", "least_bad")
 MATCHERS = ("guided", "guided_checked", "bf")  # hda.sfm's ways of matching features
+# The network input long sides a model may declare and a run may ask for [px].
+LONG_SIDE_RANGE_PX = (32, 8192)
 
 
 @dataclass(frozen=True)

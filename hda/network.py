@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from hda import labels as L
+from hda.config import LONG_SIDE_RANGE_PX
 from hda.types import Frame
 
 DEFAULT_MODEL = Path(__file__).parent / "models" / "hazard_mnv2.onnx"
@@ -102,7 +103,7 @@ def class_boxes(class_map: np.ndarray, classes=(L.ROCK, L.CRATER), min_px: int =
 
 # Metadata keys with numbers: (default, lowest, highest, integer).
 METADATA_NUMBERS = {
-    "long_side_px": (1024, 32, 8192, True),
+    "long_side_px": (1024, *LONG_SIDE_RANGE_PX, True),
     "input_multiple": (32, 1, 1024, True),
     "output_stride": (None, 1, 1024, True),
     "hazard_dilate_px": (0, 0, 256, True),

@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from hda.config import LONG_SIDE_RANGE_PX
 from sim.cli.common import EXIT_INPUT, EXIT_OK, check_out_dir
 
 
@@ -203,8 +204,9 @@ def cmd_evaluate(args) -> int:
     data = Path(args.data)
     if not (data / "splits.json").is_file():
         return _input_error(_no_dataset(data))
-    if args.long_side_px is not None and not 32 <= args.long_side_px <= 8192:
-        return _input_error(f"--long-side-px {args.long_side_px}: must be 32 to 8192")
+    lo, hi = LONG_SIDE_RANGE_PX
+    if args.long_side_px is not None and not lo <= args.long_side_px <= hi:
+        return _input_error(f"--long-side-px {args.long_side_px}: must be {lo} to {hi}")
     try:
         res = evaluate(
             data, args.model, args.split, not args.no_classical, args.safe_bias, args.long_side_px

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field
 
-from hda.config import HdaConfig
+from hda.config import LONG_SIDE_RANGE_PX, HdaConfig
 from hda.registry import Registry
 from sim.scenario.fields import NonNegFloat, PosFloat, StrictSpec
 
@@ -205,8 +205,8 @@ class HdaSpec(StrictSpec):
     )
     network_long_side_px: int | None = Field(
         HdaConfig.network_long_side_px,
-        ge=256,
-        le=8192,
+        ge=LONG_SIDE_RANGE_PX[0],
+        le=LONG_SIDE_RANGE_PX[1],
         title="Network input long side",
         description="The long side [px] the frame is resized to for the network; null = the "
         "model's own input policy (1024 px for the shipped model). Larger than the frame "

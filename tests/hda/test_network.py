@@ -499,7 +499,7 @@ def test_an_enlarged_input_runs_the_network_on_the_upsampled_frame():
     frame = Frame(image, np.eye(3), np.eye(3), np.zeros(3))
     assert det.detect(frame).shape == (768, 1024)
     with pytest.raises(InputError, match="hda.network_long_side_px: Input should be greater"):
-        load_scenario("scenarios/hazardous.yaml", ["hda.network_long_side_px=100"])
+        load_scenario("scenarios/hazardous.yaml", ["hda.network_long_side_px=16"])
 
 
 def test_evaluate_at_another_operating_point(tmp_path):
